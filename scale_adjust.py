@@ -1,0 +1,83 @@
+"""Scale adjustment of the SA-TGaussian policy (paper eq. 7-8)."""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["discount", "check_discount_args"]
+
+
+def check_discount_args(k: float, d_min: float) -> None:
+    """Raise a ValueError naming the fix for k <= 0 or d_min <= 0."""
+    if not k > 0:
+        raise ValueError(f"k must be > 0 (the paper uses k=2; got k={k})")
+    if not d_min > 0:
+        raise ValueError(
+            f"d_min must be > 0, since the adjusted scale sigma * d must stay positive "
+            f"(the paper uses d_min=0.01; got d_min={d_min})"
+        )
+
+
+def discount(
+    mu: torch.Tensor,
+    low: float | torch.Tensor = -1.0,
+    high: float | torch.Tensor = 1.0,
+    k: float = 2.0,
+    d_min: float = 0.01,
+) -> torch.Tensor:
+    """Scale discount d(mu; l, u) of eq. 8, so that sigma' = sigma * d (eq. 7).
+
+    With c = (u + l) / 2 and h = (u - l) / 2 this is
+
+        d = (1 - |mu - c|^k / h^k)^(1/k) * (1 - d_min) + d_min,
+
+    a "super-ellipse" equal to 1 at the centre and to d_min at both bounds.
+    Eq. 8 as printed raises (mu - c) itself to the power k, which for odd k makes
+    d exceed 1 on the lower side; Figure 3 shows curves symmetric about c, so the
+    absolute value |mu - c| is used. d_min > 1 (the paper's ablation uses 2.0) is
+    allowed: the scale then grows towards the bounds.
+
+    The value is exact for every mu in [l, u]. The derivative of the root is
+    infinite at the bounds (and, for k < 1, at the centre); there the gradient is
+    that of the root clamped to a tiny positive argument, so it stays finite even
+    when mu is exactly +-1 (float32 tanh saturates for |x| > ~9).
+
+    Args:
+        mu: location, any shape, inside [low, high].
+        low: lower action bound l.
+        high: upper action bound u.
+        k: kurtosis exponent, > 0.
+        d_min: discount at the bounds, > 0.
+
+    Returns:
+        d with the shape of mu (broadcast with low, high).
+    """
+    check_discount_args(k, d_min)
+    return _Discount.apply(mu, low, high, float(k), float(d_min))
+
+
+class _Discount(torch.autograd.Function):
+    """Eq. 8 with a closed-form derivative: few tensor ops, as it runs on every PPO step."""
+
+    @staticmethod
+    def forward(ctx, mu, low, high, k, d_min):
+        half = (high - low) / 2
+        dev = mu - (high + low) / 2
+        r = (dev.abs() / half).clamp_(max=1.0)
+        rk = r.pow(k)
+        y = (1 - rk).clamp_(min=0)
+        d = y.pow(1 / k).mul_(1 - d_min).add_(d_min)
+        ctx.save_for_backward(dev, r, y)
+        ctx.args = (half, k, d_min)
+        return d
+
+    @staticmethod
+    def backward(ctx, grad):
+        dev, r, y = ctx.saved_tensors
+        half, k, d_min = ctx.args
+        tiny = torch.finfo(y.dtype).tiny
+        # d d/d mu = -(1 - d_min) y^(1/k - 1) r^(k - 1) sign(mu - c) / h, infinite at the
+        # bounds (and at the centre for k < 1): evaluated at tiny-clamped y and r there.
+        slope = y.clamp(min=tiny).pow(1 / k - 1) * r.clamp(min=tiny).pow(k - 1)
+        g = grad * slope * torch.sign(dev) * (-(1 - d_min) / half)
+        return g, None, None, None, None

@@ -1,0 +1,199 @@
+"""The seven policy heads: log-probs against scipy, bounds, gradients, initial scale, errors."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats as st
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from policies import HEADS, BetaHead, _log_ndtr, make_head
+from scale_adjust import discount
+
+ACT = 3
+OUT = torch.tensor([[0.0, 0.5, -2.0], [3.0, -0.3, 1.2]], dtype=torch.float64)
+
+
+def head64(name, **kw):
+    return make_head(name, ACT, **kw).double()
+
+
+def outputs(head, base=OUT):
+    """Actor outputs of the right width (beta takes two numbers per dimension)."""
+    return torch.cat([base, base.flip(-1)], -1) if head.n_outputs == 2 * ACT else base
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_log_prob_matches_scipy(name):
+    torch.manual_seed(0)
+    head = head64(name)
+    with torch.no_grad():
+        head.log_std.copy_(torch.tensor([-1.0, -0.3, 0.2])) if hasattr(head, "log_std") else None
+    out = outputs(head)
+    sample = head.sample(out.expand(500, -1, -1).reshape(-1, out.shape[-1]))
+    out_b = out.expand(500, -1, -1).reshape(-1, out.shape[-1])
+    lp = head.log_prob(out_b, sample).detach().numpy()
+    x, mu = sample.numpy(), out_b.numpy()
+    sigma = head.log_std.exp().detach().numpy() if hasattr(head, "log_std") else None
+    if name in ("gaussian", "gbounds"):
+        ref = st.norm.logpdf(x, mu, sigma)
+    elif name == "capg":
+        ref = np.where(x <= -1, st.norm.logcdf((-1 - mu) / sigma),
+                       np.where(x >= 1, st.norm.logsf((1 - mu) / sigma), st.norm.logpdf(x, mu, sigma)))
+    elif name == "beta":
+        conc = torch.nn.functional.softplus(out_b + head.offset).numpy() + 1
+        ref = st.beta.logpdf(x, conc[:, :ACT], conc[:, ACT:])
+    elif name == "logit":
+        ref = st.norm.logpdf(x, mu, sigma) - np.log1p(-np.tanh(x) ** 2)
+    else:
+        loc = np.tanh(mu)
+        sc = sigma * (discount(torch.tensor(loc)).numpy() if name == "sa-tgaussian" else 1.0)
+        ref = st.truncnorm.logpdf(x, (-1 - loc) / sc, (1 - loc) / sc, loc=loc, scale=sc)
+    assert np.allclose(lp, ref.sum(-1), rtol=1e-9, atol=1e-9)
+
+
+def test_capg_probability_mass_at_bounds():
+    """P(a = u) = 1 - Phi((u - mu)/sigma): exp(log_prob) of a clipped action is that mass."""
+    torch.manual_seed(1)
+    head = make_head("capg", 1).double()
+    out = torch.full((200000, 1), 0.8, dtype=torch.float64)
+    sample = head.sample(out)
+    at_u = head.env_action(sample) == 1.0
+    mass = math.exp(head.log_prob(out[:1], torch.ones(1, 1, dtype=torch.float64)).item())
+    sigma = head.log_std.exp().item()  # float32 log(0.5), not exactly 0.5
+    exact = st.norm.sf((1 - 0.8) / sigma)
+    assert mass == pytest.approx(exact, rel=1e-12)
+    se = math.sqrt(exact * (1 - exact) / out.shape[0])
+    assert abs(at_u.double().mean().item() - exact) < 4 * se
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_env_actions_in_bounds_and_gradients_finite(name, dtype):
+    torch.manual_seed(2)
+    head = make_head(name, ACT).to(dtype)
+    base = torch.tensor([[0.0, 50.0, -50.0], [1e3, -1e3, 9.5], [-9.5, 1e-6, 20.0]], dtype=dtype)
+    for log_std in (-10.0, -2.0, 0.0, 2.0):
+        if hasattr(head, "log_std"):
+            with torch.no_grad():
+                head.log_std.fill_(log_std)
+        out = outputs(head, base).clone().requires_grad_(True)
+        sample = head.sample(out)
+        act = head.env_action(sample)
+        assert ((act >= -1) & (act <= 1)).all() and torch.isfinite(act).all()
+        det = head.deterministic(out)
+        assert ((det >= -1) & (det <= 1)).all()
+        head.zero_grad()
+        total = head.log_prob(out, sample).sum() + head.entropy(out).sum()
+        assert torch.isfinite(total), (name, log_std)
+        total.backward()
+        grads = [out.grad] + [p.grad for p in head.parameters()]
+        assert all(torch.isfinite(g).all() for g in grads), (name, log_std)
+        for q in (head.scale(out), head.action_std(out)):
+            assert q.shape == (3, ACT) and torch.isfinite(q).all() and (q >= 0).all()
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_initial_scale_is_sigma_init(name):
+    head = make_head(name, ACT, sigma_init=0.5)
+    out = torch.zeros(1, head.n_outputs)
+    assert torch.allclose(head.scale(out), torch.full((1, ACT), 0.5), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_action_std_matches_monte_carlo(name):
+    torch.manual_seed(3)
+    head = head64(name)
+    out = outputs(head)
+    n = 100000
+    out_b = out.expand(n, -1, -1)
+    act = head.env_action(head.sample(out_b))
+    mc = act.std(0)
+    assert torch.allclose(head.action_std(out), mc, atol=5e-3, rtol=1e-2), (head.action_std(out), mc)
+
+
+@pytest.mark.parametrize("name", ["logit", "tgaussian", "sa-tgaussian", "gaussian", "beta"])
+def test_entropy_matches_monte_carlo(name):
+    """Entropy of the stored sample's distribution, against -E[log_prob]."""
+    torch.manual_seed(4)
+    head = head64(name)
+    out = outputs(head)
+    n = 100000
+    out_b = out.expand(n, -1, -1).reshape(-1, out.shape[-1])
+    lp = head.log_prob(out_b, head.sample(out_b)).reshape(n, -1)
+    se = lp.std(0) / math.sqrt(n)
+    assert torch.all((-lp.mean(0) - head.entropy(out)).abs() < 4 * se + 1e-6)
+
+
+def test_deterministic_actions():
+    out = torch.tensor([[0.3, -2.0, 5.0]], dtype=torch.float64)
+    assert torch.allclose(head64("gaussian").deterministic(out), out.clamp(-1, 1))
+    assert torch.allclose(head64("capg").deterministic(out), out.clamp(-1, 1))
+    assert torch.allclose(head64("logit").deterministic(out), out.tanh())
+    assert torch.allclose(head64("tgaussian").deterministic(out), out.tanh())
+    assert torch.allclose(head64("sa-tgaussian").deterministic(out), out.tanh())
+    assert torch.equal(head64("gbounds").deterministic(out), torch.tensor([[1.0, -1.0, 1.0]], dtype=torch.float64))
+    beta = head64("beta")
+    assert torch.allclose(beta.deterministic(torch.zeros(1, 2 * ACT, dtype=torch.float64)),
+                          torch.zeros(1, ACT, dtype=torch.float64))
+
+
+def test_gbounds_actions_are_all_at_the_bounds():
+    torch.manual_seed(5)
+    head = make_head("gbounds", ACT)
+    act = head.env_action(head.sample(torch.randn(1000, ACT)))
+    assert (act.abs() == 1).all()
+
+
+def test_logit_log_prob_never_inverts_a_saturated_action():
+    """The stored pre-tanh sample keeps log_prob finite where tanh(x) rounds to +-1."""
+    head = make_head("logit", 1)
+    out = torch.tensor([[30.0]])
+    x = torch.tensor([[30.0]])
+    assert torch.tanh(x).item() == 1.0
+    assert torch.isfinite(head.log_prob(out, x))
+
+
+def test_log_ndtr_gradient_correct_in_float32_tail():
+    x = torch.tensor([-1e5, -1e3, -40.0, -5.0, 0.0, 5.0], requires_grad=True)
+    _log_ndtr(x).sum().backward()
+    ref = np.exp(st.norm.logpdf(x.detach().double().numpy()) - st.norm.logcdf(x.detach().double().numpy()))
+    assert np.allclose(x.grad.numpy(), ref, rtol=1e-5)
+    # ... which torch's own log_ndtr gets wrong at -1e5 in float32 (the reason for _log_ndtr)
+    y = torch.tensor([-1e5], requires_grad=True)
+    torch.special.log_ndtr(y).backward()
+    assert abs(y.grad.item() - 1e5) / 1e5 > 0.5
+
+
+def test_bad_arguments_give_clear_errors():
+    with pytest.raises(ValueError, match="gaussian, capg, beta, logit, tgaussian, sa-tgaussian, gbounds"):
+        make_head("normal", 2)
+    with pytest.raises(ValueError, match="1/sqrt"):
+        make_head("beta", 2, sigma_init=1.0)
+    BetaHead(2, sigma_init=0.57)  # just below the limit works
+    with pytest.raises(ValueError, match="d_min must be > 0"):
+        make_head("sa-tgaussian", 2, d_min=0.0)
+    with pytest.raises(ValueError, match="k must be > 0"):
+        make_head("sa-tgaussian", 2, k=-1.0)
+    with pytest.raises(ValueError, match="sigma_init"):
+        make_head("gaussian", 2, sigma_init=0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=hs.sampled_from(list(HEADS)), vals=hs.lists(hs.floats(-30, 30), min_size=ACT, max_size=ACT),
+       log_std=hs.floats(-8, 2))
+def test_property_random_outputs(name, vals, log_std):
+    head = make_head(name, ACT)
+    if hasattr(head, "log_std"):
+        with torch.no_grad():
+            head.log_std.fill_(log_std)
+    out = outputs(head, torch.tensor([vals])).requires_grad_(True)
+    s = head.sample(out)
+    a = head.env_action(s)
+    assert ((a >= -1) & (a <= 1)).all()
+    lp = head.log_prob(out, s)
+    assert torch.isfinite(lp).all()
+    lp.sum().backward()
+    assert torch.isfinite(out.grad).all()
