@@ -367,22 +367,40 @@ class _FastLogProb(torch.autograd.Function):
                 (-g * xi).sum_to_size(s_x))
 
 
+_ERFC_SIGNS = torch.tensor([1 / _SQRT2, -1 / _SQRT2], dtype=torch.float64)
+_BOUNDS_CACHE: dict = {}
+
+
+def _stacked_bounds(low, high) -> torch.Tensor:
+    """(2, ...) float64 tensor of the two bounds; cached for Python floats (the heads' +-1)."""
+    if isinstance(low, float) and isinstance(high, float):
+        if (low, high) not in _BOUNDS_CACHE:
+            _BOUNDS_CACHE[(low, high)] = torch.tensor([low, high], dtype=torch.float64)
+        return _BOUNDS_CACHE[(low, high)]
+    return torch.stack(torch.broadcast_tensors(torch.as_tensor(low, dtype=torch.float64),
+                                               torch.as_tensor(high, dtype=torch.float64)))
+
+
 @torch.no_grad()
 def _fast_sample(loc, scale, low, high, u):
     """Inverse-CDF draw (eq. 5) for loc inside [low, high]; bounds may be Python floats.
 
-    Runs in float64 (u should be float64): near the centre the CDF is ~1/2, whose float32
-    spacing would put an absolute error of ~1e-7 scales on every sample.
+    Runs in float64: near the centre the CDF is ~1/2, whose float32 spacing would put an
+    absolute error of ~1e-7 scales on every sample. Both bounds and both tails go through
+    one erfc call (per-op overhead dominates on the per-step path, batch 1).
     """
     dtype = loc.dtype
     loc, scale, u = loc.to(torch.float64), scale.to(torch.float64), u.to(torch.float64)
-    alpha, beta = (low - loc) / scale, (high - loc) / scale
-    # Phi(alpha) + u Z as a lerp between the two CDF values, and the same from the upper
-    # end; ndtri gets whichever is below 1/2, keeping precision near both bounds.
-    m_lo = torch.lerp(torch.erfc(alpha / -_SQRT2), torch.erfc(beta / -_SQRT2), u)
-    m_hi = torch.lerp(torch.erfc(alpha / _SQRT2), torch.erfc(beta / _SQRT2), u)
-    lower = m_lo < 1
-    xi = torch.special.ndtri(torch.where(lower, m_lo, m_hi) / 2)
+    bounds = _stacked_bounds(low, high)
+    nd = max(loc.dim(), scale.dim(), u.dim(), bounds.dim() - 1)
+    ab = (bounds.view((2,) + (1,) * (nd + 1 - bounds.dim()) + bounds.shape[1:]) - loc) / scale
+    # e[0] = erfc(+(alpha, beta)/sqrt2) = 2 Phi_c, e[1] = erfc(-(alpha, beta)/sqrt2) = 2 Phi
+    e = torch.erfc(ab * _ERFC_SIGNS.view((2, 1) + (1,) * nd))
+    # m_lo = 2 (Phi(alpha) + u Z), the target's lower mass; m_up = 2 - m_lo, its upper mass
+    m_up, m_lo = torch.lerp(e[:, 0], e[:, 1], u).unbind(0)
+    # ndtri of whichever mass is below 1/2 keeps precision near both bounds
+    lower = m_lo < m_up
+    xi = torch.special.ndtri(torch.minimum(m_up, m_lo) * 0.5)
     xi = torch.where(lower, xi, -xi)
     return torch.clamp(torch.addcmul(loc, scale, xi), low, high).to(dtype)
 

@@ -53,20 +53,25 @@ def discount(
         d with the shape of mu (broadcast with low, high).
     """
     check_discount_args(k, d_min)
-    return _Discount.apply(mu, low, high, float(k), float(d_min))
+    if torch.is_grad_enabled() and mu.requires_grad:
+        return _Discount.apply(mu, low, high, float(k), float(d_min))
+    return _Discount.value(mu, low, high, float(k), float(d_min))[0]  # rollout: no autograd node
 
 
 class _Discount(torch.autograd.Function):
     """Eq. 8 with a closed-form derivative: few tensor ops, as it runs on every PPO step."""
 
     @staticmethod
-    def forward(ctx, mu, low, high, k, d_min):
+    def value(mu, low, high, k, d_min):
         half = (high - low) / 2
         dev = mu - (high + low) / 2
         r = (dev.abs() / half).clamp_(max=1.0)
-        rk = r.pow(k)
-        y = (1 - rk).clamp_(min=0)
-        d = y.pow(1 / k).mul_(1 - d_min).add_(d_min)
+        y = (1 - r.pow(k)).clamp_(min=0)
+        return y.pow(1 / k).mul_(1 - d_min).add_(d_min), dev, r, y, half
+
+    @staticmethod
+    def forward(ctx, mu, low, high, k, d_min):
+        d, dev, r, y, half = _Discount.value(mu, low, high, k, d_min)
         ctx.save_for_backward(dev, r, y)
         ctx.args = (half, k, d_min)
         return d
