@@ -171,8 +171,8 @@ class _Core:
 
 def _float64(kernel):
     """Run a kernel of the general path in float64 whatever the input dtype."""
-    def run(*ts):
-        return kernel(*[t.to(torch.float64) for t in ts])
+    def run(*ts, **kw):
+        return kernel(*[t.to(torch.float64) for t in ts], **kw)
     run.__name__ = kernel.__name__
     return run
 
@@ -188,7 +188,9 @@ class _Kernel(torch.autograd.Function):
     @staticmethod
     def forward(ctx, kernel, loc, scale, low, high, value):
         dtype = loc.dtype
-        out, d_loc, d_scale, d_value = kernel(loc.detach(), scale.detach(), low, high, value.detach())
+        # grad=False lets a kernel skip derivative work nobody will use (no_grad, logging)
+        out, d_loc, d_scale, d_value = kernel(loc.detach(), scale.detach(), low, high, value.detach(),
+                                              grad=any(ctx.needs_input_grad[1:3]))
         ctx.shapes = (loc.shape, scale.shape, value.shape)
         ctx.save_for_backward(d_loc.to(dtype), d_scale.to(dtype),
                               None if d_value is None else d_value.to(dtype))
@@ -209,7 +211,7 @@ def _canonical_grads(c: _Core, d_mu_c, d_sigma_c):
 
 
 @_float64
-def _k_log_prob(loc, scale, low, high, x):
+def _k_log_prob(loc, scale, low, high, x, grad=True):
     c = _Core(loc, scale, low, high)
     inside = (x >= low) & (x <= high)
     d = c.dist_near(x).clamp(min=0)
@@ -227,7 +229,7 @@ def _k_log_prob(loc, scale, low, high, x):
 
 
 @_float64
-def _k_cdf(loc, scale, low, high, x):
+def _k_cdf(loc, scale, low, high, x, grad=True):
     c = _Core(loc, scale, low, high)
     d = c.dist_near(x).clamp(min=0).minimum(c.w)
     xi = c.b - d
@@ -281,7 +283,7 @@ def _icdf_canonical(c: _Core, p):
     return (b - xi).clamp(min=0).minimum(c.w)
 
 
-def _icdf_impl(loc, scale, low, high, p, canonical_p=False):
+def _icdf_impl(loc, scale, low, high, p, canonical_p=False, grad=True):
     """Quantile and its implicit-reparameterisation derivatives dx/dloc, dx/dscale."""
     c = _Core(loc, scale, low, high)
     pc = p if canonical_p else torch.where(c.flip, 1 - p, p)
@@ -306,9 +308,9 @@ _k_icdf = _float64(_icdf_impl)
 
 
 @_float64
-def _k_rsample(loc, scale, low, high, u):
+def _k_rsample(loc, scale, low, high, u, grad=True):
     # The canonical quantile of a uniform is itself a sample: no 1 - u needed.
-    return _icdf_impl(loc, scale, low, high, u, canonical_p=True)
+    return _icdf_impl(loc, scale, low, high, u, canonical_p=True, grad=grad)
 
 
 # Fast path. When every loc lies inside [low, high] (always so for the tanh-bounded
@@ -381,13 +383,13 @@ def _stacked_bounds(low, high) -> torch.Tensor:
                                                torch.as_tensor(high, dtype=torch.float64)))
 
 
-@torch.no_grad()
 def _fast_sample(loc, scale, low, high, u):
     """Inverse-CDF draw (eq. 5) for loc inside [low, high]; bounds may be Python floats.
 
     Runs in float64: near the centre the CDF is ~1/2, whose float32 spacing would put an
     absolute error of ~1e-7 scales on every sample. Both bounds and both tails go through
-    one erfc call (per-op overhead dominates on the per-step path, batch 1).
+    one erfc call (per-op overhead dominates on the per-step path, batch 1). No autograd:
+    callers run it under no_grad (or inside a custom Function's forward).
     """
     dtype = loc.dtype
     loc, scale, u = loc.to(torch.float64), scale.to(torch.float64), u.to(torch.float64)
@@ -405,7 +407,7 @@ def _fast_sample(loc, scale, low, high, u):
     return torch.clamp(torch.addcmul(loc, scale, xi), low, high).to(dtype)
 
 
-def _kf_rsample(loc, scale, low, high, u):
+def _kf_rsample(loc, scale, low, high, u, grad=True):
     loc, scale, u = loc.to(torch.float64), scale.to(torch.float64), u.to(torch.float64)
     x = _fast_sample(loc, scale, low, high, u)
     inv = scale.reciprocal()
@@ -416,7 +418,7 @@ def _kf_rsample(loc, scale, low, high, u):
     return x, 1 - ra - rb, xi - alpha * ra - beta * rb, None
 
 
-def _kf_entropy(loc, scale, low, high, _):
+def _kf_entropy(loc, scale, low, high, _, grad=True):
     inv, alpha, beta, lz = _fast_standardise(loc, scale, low, high)
     pa, pb = _fast_p(alpha, beta, lz)
     apa, bpb = alpha * pa, beta * pb
@@ -427,7 +429,7 @@ def _kf_entropy(loc, scale, low, high, _):
 
 
 @_float64
-def _k_entropy(loc, scale, low, high, _):
+def _k_entropy(loc, scale, low, high, _, grad=True):
     c = _Core(loc, scale, low, high)
     a, b, pa, pb = c.a, c.b, c.pa, c.pb
     # H = log sigma + log Z + (1 + log 2 pi)/2 + (a P_a - b P_b)/2, with -b^2/2 of log Z
@@ -442,7 +444,7 @@ def _k_entropy(loc, scale, low, high, _):
 
 
 @_float64
-def _k_mean(loc, scale, low, high, _):
+def _k_mean(loc, scale, low, high, _, grad=True):
     c = _Core(loc, scale, low, high)
     e = c.b - c.dm  # E[x'] standardised
     e_a = c.pa * (c.pa - c.pb - c.a)
@@ -482,10 +484,13 @@ def _std_variance(c: _Core) -> torch.Tensor:
 
 
 @_float64
-def _k_variance(loc, scale, low, high, _):
+def _k_variance(loc, scale, low, high, _, grad=True):
     c = _Core(loc, scale, low, high)
     alpha, beta = (low - loc) / scale, (high - loc) / scale
     var = _std_variance(c)
+    if not grad:
+        zero = torch.zeros_like(var)
+        return scale * scale * var, zero, zero, None
     # The closed-form derivatives of the variance cancel to ~b^3 eps in the tail, so they
     # are central differences of the stable forward in standardised coordinates (shift of
     # both bounds for loc, dilation for scale): relative error ~1e-10.
@@ -814,10 +819,9 @@ class TGaussianHead(Head):
         mu, sigma = self.params(out)
         return TruncatedNormal(mu, sigma, -1.0, 1.0, validate_args=False)
 
-    @torch.no_grad()
     def sample(self, out):
         mu, sigma = self.params(out)
-        return _fast_sample(mu, sigma, -1.0, 1.0, torch.rand_like(mu, dtype=torch.float64))
+        return _fast_sample(mu.detach(), sigma.detach(), -1.0, 1.0, torch.rand_like(mu, dtype=torch.float64))
 
     def log_prob(self, out, sample):
         mu, sigma = self.params(out)

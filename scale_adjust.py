@@ -63,10 +63,12 @@ class _Discount(torch.autograd.Function):
 
     @staticmethod
     def value(mu, low, high, k, d_min):
-        half = (high - low) / 2
-        dev = mu - (high + low) / 2
-        r = (dev.abs() / half).clamp_(max=1.0)
-        y = (1 - r.pow(k)).clamp_(min=0)
+        half, centre = (high - low) / 2, (high + low) / 2
+        # in-place chain on fresh tensors: this runs once per env step (batch 1)
+        dev = mu if isinstance(centre, float) and centre == 0 else mu - centre
+        r = dev.abs() if isinstance(half, float) and half == 1 else dev.abs() / half
+        r = r.clamp_(max=1.0)
+        y = r.pow(k).neg_().add_(1).clamp_(min=0)
         return y.pow(1 / k).mul_(1 - d_min).add_(d_min), dev, r, y, half
 
     @staticmethod

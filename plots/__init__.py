@@ -1,0 +1,14 @@
+"""Table 1 and Figures 1-10 of the paper, from formulas (Fig. 1-4) or from sweep runs.
+
+python -m plots.table1 runs --out plots/out
+python -m plots.make_figures runs --out plots/out
+"""
+
+import sys
+from pathlib import Path
+
+# variants.py (the method table shared with sweep.py) sits at the repo root; make it
+# importable however plots is reached (python -m from the root, pytest, a notebook).
+_ROOT = str(Path(__file__).resolve().parents[1])
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)

@@ -1,0 +1,265 @@
+"""Read sweep run directories and aggregate them across seeds.
+
+A run is any directory holding a summary.json written by ppo_continuous.py; next to it
+episodes.csv (one row per finished episode) and updates.csv (one row per PPO update).
+These files hold everything the table and figures need, so no TensorBoard parsing.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from variants import D_MIN, SIGMA_INIT, K, Variant, variant_of
+
+# The paper's task order (Table 1, Fig. 5, 7) and the high-dimensional ones (Fig. 8).
+TASK_ORDER = [
+    "HalfCheetah", "Walker2d", "Ant", "Hopper", "Humanoid", "Swimmer", "Pusher", "Reacher",
+    "h1hand-walk", "h1hand-reach", "dog-walk", "dog-run",
+]  # fmt: skip
+HIGHDIM_TASKS = {"h1hand-walk", "h1hand-reach", "dog-walk", "dog-run"}
+
+
+def task_name(env_id: str) -> str:
+    """`HalfCheetah-v4` -> `HalfCheetah`, `dm_control/dog-walk-v0` -> `dog-walk`."""
+    return re.sub(r"-v\d+$", "", env_id.split("/")[-1])
+
+
+def task_key(task: str):
+    return (TASK_ORDER.index(task), "") if task in TASK_ORDER else (len(TASK_ORDER), task)
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    """Columns as float arrays (empty arrays for a missing or header-only file)."""
+    if not path.exists():
+        return {}
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    out = {}
+    for key in rows[0]:
+        try:
+            out[key] = np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows])
+        except ValueError:  # a text column (none expected); skip it
+            pass
+    return out
+
+
+@dataclass
+class Run:
+    path: Path
+    summary: dict
+    variant: Variant = field(init=False)
+
+    def __post_init__(self):
+        self.variant = variant_of(self.summary)
+
+    @property
+    def env(self) -> str:
+        return self.summary["env"]
+
+    @property
+    def task(self) -> str:
+        return task_name(self.env)
+
+    @property
+    def seed(self) -> int:
+        return int(self.summary["seed"])
+
+    @property
+    def label(self) -> str:
+        return self.variant.label
+
+    def final(self, key: str) -> float:
+        """A final_* value of the summary; NaN when the run had none (the trainer writes
+        null when no episode ended in the last 10% of its steps)."""
+        v = self.summary.get(key)
+        return np.nan if v is None else float(v)
+
+    @property
+    def complete(self) -> bool:
+        return self.summary.get("status") == "complete"
+
+    @cached_property
+    def episodes(self) -> dict[str, np.ndarray]:
+        return _read_csv(self.path / "episodes.csv")
+
+    @cached_property
+    def updates(self) -> dict[str, np.ndarray]:
+        return _read_csv(self.path / "updates.csv")
+
+
+def load_runs(dirs, log=print) -> tuple[list[Run], list[Run]]:
+    """All runs under the given directories (each a run or a tree of runs).
+
+    Returns (complete, incomplete); runs that cannot be read are reported and left out.
+    """
+    found: dict[Path, Run] = {}
+    for d in map(Path, dirs):
+        if not d.exists():
+            log(f"warning: {d} does not exist")
+            continue
+        for p in sorted(d.rglob("summary.json")):
+            try:
+                found[p.parent.resolve()] = Run(p.parent, json.loads(p.read_text()))
+            except (ValueError, KeyError, OSError) as e:
+                log(f"warning: skipping {p}: {e!r}")
+    runs = list(found.values())
+    return [r for r in runs if r.complete], [r for r in runs if not r.complete]
+
+
+def is_main_setting(v: Variant, sigma_init: float = SIGMA_INIT) -> bool:
+    """The setting of Table 1 / Fig. 5, 7, 8: SA-TGaussian at k=2, d_min=0.01, no
+    entropy bonus except GEntmax's own; ablation runs are other settings."""
+    if v.sigma_init != sigma_init:
+        return False
+    if v.k is not None and (v.k != K or v.d_min != D_MIN):
+        return False
+    return v.label == "GEntmax" or v.ent_coef == 0.0
+
+
+def group(runs, key) -> dict:
+    out = defaultdict(list)
+    for r in runs:
+        out[key(r)].append(r)
+    return dict(out)
+
+
+def sorted_tasks(runs) -> list[str]:
+    return sorted({r.task for r in runs}, key=task_key)
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def mean_se(x) -> tuple[float, float]:
+    """Mean and standard error across seeds (NaNs ignored; se 0 for a single seed)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return np.nan, np.nan
+    se = x.std(ddof=1) / np.sqrt(x.size) if x.size > 1 else 0.0
+    return float(x.mean()), float(se)
+
+
+def iqm(x, axis=None):
+    """Interquartile mean: mean of the middle 50% (rliable's definition)."""
+    return stats.trim_mean(x, 0.25, axis=axis)
+
+
+def iqm_ci(samples, reps: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
+    """IQM of all scores and its stratified-bootstrap percentile CI (rliable's method).
+
+    `samples` is a list of arrays, one per stratum (task): each bootstrap replicate
+    resamples runs within every task separately, which is what scipy's bootstrap does
+    for a multi-sample statistic. A single array is one stratum.
+    """
+    if isinstance(samples, np.ndarray) or (len(samples) and np.isscalar(samples[0])):
+        samples = [samples]
+    samples = [np.asarray(s, float)[np.isfinite(s)] for s in samples]
+    samples = [s for s in samples if s.size]
+    if not samples:
+        return np.nan, np.nan, np.nan
+    point = float(iqm(np.concatenate(samples)))
+    if all(s.size < 2 for s in samples) or np.ptp(np.concatenate(samples)) == 0:
+        return point, point, point  # nothing to resample: the CI collapses to the point
+
+    def statistic(*xs, axis=-1):
+        return iqm(np.concatenate(xs, axis=axis), axis=axis)
+
+    res = stats.bootstrap(
+        tuple(samples),
+        statistic,
+        n_resamples=reps,
+        confidence_level=level,
+        method="percentile",
+        vectorized=True,
+        random_state=np.random.default_rng(seed),
+    )
+    return point, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def minmax_normalised_means(means: dict[str, dict[str, float]]) -> dict[str, tuple[float, int]]:
+    """The paper's Norm row: per task, min-max normalise the method means across the
+    methods present, then average each method over its tasks.
+
+    means: {task: {method: mean}}. Returns {method: (score, number of tasks averaged)}.
+    A task where all methods tie (or only one is present) says nothing and is skipped.
+    """
+    per_method = defaultdict(list)
+    for row in means.values():
+        vals = {m: v for m, v in row.items() if np.isfinite(v)}
+        if len(vals) < 2:
+            continue
+        lo, hi = min(vals.values()), max(vals.values())
+        if hi == lo:
+            continue
+        for m, v in vals.items():
+            per_method[m].append((v - lo) / (hi - lo))
+    return {m: (float(np.mean(v)), len(v)) for m, v in per_method.items()}
+
+
+def task_ranges(means: dict[str, dict[str, float]]) -> dict[str, tuple[float, float]]:
+    """Per task (min, max) of the method means: the scale the Norm row uses."""
+    out = {}
+    for task, row in means.items():
+        vals = [v for v in row.values() if np.isfinite(v)]
+        if len(vals) >= 2 and max(vals) > min(vals):
+            out[task] = (min(vals), max(vals))
+    return out
+
+
+# --------------------------------------------------------------------------- curves
+
+
+def binned_curve(x, y, edges) -> np.ndarray:
+    """Mean of y in each bin of x (NaN where a bin is empty, then carried forward
+    from the last filled bin, so sparse episodes still give a continuous line)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    sums = np.bincount(idx, y, minlength=len(edges) - 1)
+    counts = np.bincount(idx, minlength=len(edges) - 1)
+    with np.errstate(invalid="ignore"):
+        out = sums / counts
+    last = np.nan
+    reached = x.max() if x.size else -np.inf
+    for i in range(out.size):
+        if np.isfinite(out[i]):
+            last = out[i]
+        elif edges[i] <= reached:  # inside the run: carry forward; past its end: leave NaN
+            out[i] = last
+    return out
+
+
+def seed_curves(runs, source: str, column: str, bins: int = 50):
+    """Across-seed mean and s.e. of one column over training.
+
+    source: "episodes" or "updates". Returns (step centres, mean, se) or None when no
+    run has the column.
+    """
+    tables = [getattr(r, source) for r in runs]
+    tables = [t for t in tables if column in t and "global_step" in t and t["global_step"].size]
+    if not tables:
+        return None
+    end = max(float(t["global_step"].max()) for t in tables)
+    edges = np.linspace(0.0, end, bins + 1)
+    edges[-1] = np.nextafter(end, np.inf)  # the last step falls in the last bin
+    ys = np.array([binned_curve(t["global_step"], t[column], edges) for t in tables])
+    n = np.sum(np.isfinite(ys), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN bins past a run's end
+        mean = np.nanmean(ys, axis=0)
+        se = np.where(n > 1, np.nanstd(ys, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)), 0.0)
+    return (edges[:-1] + edges[1:]) / 2, mean, se

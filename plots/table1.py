@@ -1,0 +1,347 @@
+"""Table 1 from run directories: final return per task and method, as in the paper.
+
+    python -m plots.table1 runs --out plots/out
+
+Writes table1.md, table1.csv and table1.tex, one block per sigma_init found:
+- mean +- standard error of final_return across seeds, the best mean in bold, and the
+  paper's Norm row (per task min-max normalise the method means, average over tasks);
+- beyond the paper, the interquartile mean with 95% stratified-bootstrap CIs (rliable's
+  methodology), per cell and for the normalised scores of all tasks together;
+- the same tables for final aBAR (no bold or Norm row: lower is not simply better).
+Missing methods, tasks or seeds still give a table; what is missing is listed under it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from plots.data import (
+    HIGHDIM_TASKS,
+    Run,
+    group,
+    iqm_ci,
+    is_main_setting,
+    load_runs,
+    mean_se,
+    minmax_normalised_means,
+    sorted_tasks,
+    task_ranges,
+)
+from variants import LABELS, TABLE1_LABELS
+
+METRICS = {"final_return": "Final return", "final_abar": "Final aBAR"}
+PM = " ± "
+
+
+@dataclass
+class Cell:
+    values: np.ndarray  # one per seed
+    seeds: list[int]
+    mean: float
+    se: float
+    iqm: float
+    iqm_low: float
+    iqm_high: float
+
+
+def make_cell(runs: list[Run], metric: str, reps: int) -> Cell:
+    values = np.array([r.final(metric) for r in runs])
+    mean, se = mean_se(values)
+    point, lo, hi = iqm_ci(values, reps=reps)
+    return Cell(values, sorted(r.seed for r in runs), mean, se, point, lo, hi)
+
+
+@dataclass
+class Block:
+    """One sigma_init's table: rows are tasks, columns methods."""
+
+    sigma_init: float
+    metric: str
+    tasks: list[str]
+    methods: list[str]
+    cells: dict[tuple[str, str], Cell]
+    envs: dict[str, list[str]]  # task -> env ids seen, to state the versions used
+
+    def means(self) -> dict[str, dict[str, float]]:
+        return {t: {m: c.mean for (tt, m), c in self.cells.items() if tt == t} for t in self.tasks}
+
+    def norm(self) -> dict[str, tuple[float, int]]:
+        return minmax_normalised_means(self.means())
+
+    def norm_iqm(self, reps: int) -> dict[str, tuple[float, float, float]]:
+        """IQM over all runs of each method's per-run scores, normalised with the Norm
+        row's per-task (min, max) of the method means; bootstrap stratified by task."""
+        ranges = task_ranges(self.means())
+        out = {}
+        for m in self.methods:
+            strata = [
+                (self.cells[(t, m)].values - lo) / (hi - lo)
+                for t, (lo, hi) in ranges.items()
+                if (t, m) in self.cells
+            ]
+            if strata:
+                out[m] = iqm_ci(strata, reps=reps)
+        return out
+
+    def best(self, task: str) -> str | None:
+        row = {m: c.mean for (t, m), c in self.cells.items() if t == task and np.isfinite(c.mean)}
+        return max(row, key=row.get) if len(row) > 1 else None
+
+
+def build_blocks(runs: list[Run], metric: str, methods: list[str], reps: int) -> list[Block]:
+    blocks = []
+    for sigma in sorted({r.variant.sigma_init for r in runs}):
+        chosen = [r for r in runs if is_main_setting(r.variant, sigma) and r.label in methods]
+        if not chosen:
+            continue
+        by_cell = group(chosen, lambda r: (r.task, r.label))
+        envs = {t: sorted({r.env for r in rs}) for t, rs in group(chosen, lambda r: r.task).items()}
+        blocks.append(
+            Block(
+                sigma_init=sigma,
+                metric=metric,
+                tasks=sorted_tasks(chosen),
+                # Requested methods without runs stay as "-" columns, as Beta in the paper.
+                methods=list(methods),
+                cells={k: make_cell(v, metric, reps) for k, v in by_cell.items()},
+                envs=envs,
+            )
+        )
+    return blocks
+
+
+# --------------------------------------------------------------------------- formatting
+
+
+def fmt(x: float, metric: str = "final_return") -> str:
+    """Returns in the paper's style: four significant digits, at most two decimals
+    (5165, 173.2, 77.23, -38.20, 0.92); aBAR, a rate, with three decimals."""
+    if not np.isfinite(x):
+        return "-"
+    if metric == "final_abar":
+        return f"{x:.3f}"
+    digits = len(str(int(abs(x)))) if abs(x) >= 1 else 1
+    return f"{x:.{min(2, max(0, 4 - digits))}f}"
+
+
+def fmt_mean_se(c: Cell | None, metric: str) -> str:
+    return "-" if c is None else f"{fmt(c.mean, metric)}{PM}{fmt(c.se, metric)}"
+
+
+def fmt_iqm(c: Cell | None, metric: str) -> str:
+    return "-" if c is None else f"{fmt(c.iqm, metric)} [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
+
+
+def fmt_sigma(x: float) -> str:
+    return f"{x:.1f}" if round(x, 1) == x else f"{x:g}"  # "1.0" as the paper prints it
+
+
+def _norm_text(score: float, n: int, n_tasks: int) -> str:
+    # A method missing on some tasks is averaged over fewer: say over how many.
+    return f"{score:.3f}" if n == n_tasks else f"{score:.3f} ({n}/{n_tasks} tasks)"
+
+
+def rows_of(block: Block, kind: str, reps: int) -> tuple[list[str], list[list[str]], list[list[bool]]]:
+    """Header, rows of strings and bold flags for one table: kind is "mean" or "iqm"."""
+    header = [f"sigma_init = {fmt_sigma(block.sigma_init)}", *block.methods]
+    text, bold = [], []
+    is_return = block.metric == "final_return"
+    for t in block.tasks:
+        best = block.best(t) if is_return else None
+        cells = [block.cells.get((t, m)) for m in block.methods]
+        text.append([t] + [(fmt_mean_se if kind == "mean" else fmt_iqm)(c, block.metric) for c in cells])
+        bold.append([False] + [m == best for m in block.methods])
+    if is_return:
+        if kind == "mean":
+            scores = block.norm()
+            norm = {m: v for m, (v, _) in scores.items()}
+            n_tasks = len(task_ranges(block.means()))
+            row = [_norm_text(*scores[m], n_tasks) if m in scores else "-" for m in block.methods]
+            name = "Norm"
+        else:
+            agg = block.norm_iqm(reps)
+            norm = {m: v[0] for m, v in agg.items()}
+            row = [
+                f"{agg[m][0]:.3f} [{agg[m][1]:.3f}, {agg[m][2]:.3f}]" if m in agg else "-"
+                for m in block.methods
+            ]
+            name = "Norm IQM"
+        top = max(norm, key=norm.get) if len(norm) > 1 else None
+        text.append([name] + row)
+        bold.append([True] + [m == top for m in block.methods])
+    return header, text, bold
+
+
+def markdown(header, rows, bold) -> str:
+    def cell(s, b):
+        return f"**{s}**" if b and s != "-" else s
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(s, b) for s, b in zip(r, bs)) + " |" for r, bs in zip(rows, bold)]
+    return "\n".join(lines)
+
+
+def latex(header, rows, bold) -> str:
+    def cell(s, b):
+        s = s.replace(PM, r" $\pm$ ").replace("_", r"\_")
+        return rf"\textbf{{{s}}}" if b and s != "-" else s
+
+    head = [rf"$\sigma_{{init}} = {header[0].split('= ')[1]}$"] + header[1:]
+    lines = [
+        r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
+        r"\toprule",
+        " & ".join(head) + r" \\",
+        r"\midrule",
+    ]
+    for r, bs in zip(rows, bold):
+        if r[0].startswith("Norm"):
+            lines.append(r"\midrule")
+        lines.append(" & ".join(cell(s, b) for s, b in zip(r, bs)) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines)
+
+
+def missing(block: Block) -> list[str]:
+    """What a full table would have that this one lacks: methods, cells and seeds."""
+    notes = []
+    all_seeds = sorted({s for c in block.cells.values() for s in c.seeds})
+    for m in block.methods:
+        if not any((t, m) in block.cells for t in block.tasks):
+            notes.append(f"{m}: no runs")
+            continue
+        for t in block.tasks:
+            c = block.cells.get((t, m))
+            if c is None:
+                notes.append(f"{t} / {m}: no runs")
+            elif len(c.seeds) < len(all_seeds):
+                lack = sorted(set(all_seeds) - set(c.seeds))
+                notes.append(
+                    f"{t} / {m}: {len(c.seeds)} of {len(all_seeds)} seeds"
+                    f" (missing {', '.join(map(str, lack))})"
+                )
+    return notes
+
+
+def csv_rows(block: Block, reps: int) -> list[dict]:
+    out = []
+    base = {"sigma_init": block.sigma_init, "metric": block.metric}
+    for (t, m), c in sorted(
+        block.cells.items(), key=lambda kv: (block.tasks.index(kv[0][0]), LABELS.index(kv[0][1]))
+    ):
+        out.append(
+            {
+                **base,
+                "task": t,
+                "env": " ".join(block.envs.get(t, [])),
+                "method": m,
+                "n": len(c.seeds),
+                "seeds": " ".join(map(str, c.seeds)),
+                "mean": c.mean,
+                "se": c.se,
+                "iqm": c.iqm,
+                "iqm_low": c.iqm_low,
+                "iqm_high": c.iqm_high,
+                "best": block.metric == "final_return" and block.best(t) == m,
+            }
+        )
+    if block.metric == "final_return":
+        agg = block.norm_iqm(reps)
+        for m, (v, n) in block.norm().items():
+            row = {**base, "task": "Norm", "method": m, "n": n, "mean": v}
+            if m in agg:
+                row.update(iqm=agg[m][0], iqm_low=agg[m][1], iqm_high=agg[m][2])
+            out.append(row)
+    return out
+
+
+def write_tables(
+    runs: list[Run], incomplete: list[Run], out: Path, methods: list[str], reps: int
+) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    md, tex, rows = ["# Table 1\n"], [], []
+    if incomplete:
+        md.append(f"Left out {len(incomplete)} incomplete run(s) (status not complete):")
+        md += [f"- {r.path}" for r in incomplete[:20]] + (["- ..."] if len(incomplete) > 20 else []) + [""]
+    any_block = False
+    for metric, title in METRICS.items():
+        for b in build_blocks(runs, metric, methods, reps):
+            any_block = True
+            versions = ", ".join(e for t in b.tasks for e in b.envs[t])
+            for kind, what in (
+                ("mean", "mean ± standard error across seeds"),
+                ("iqm", "IQM [95% stratified-bootstrap CI]"),
+            ):
+                header, text, bold = rows_of(b, kind, reps)
+                md += [f"## {title}, {header[0]}: {what}\n", markdown(header, text, bold), ""]
+                if kind == "mean":
+                    tex += [f"% {title}, {header[0]}: {what}", latex(header, text, bold), ""]
+            md.append(f"Tasks: {versions}.\n")
+            if metric == "final_return":
+                gaps = missing(b)
+                md += ["Missing:"] + [f"- {g}" for g in gaps] + [""] if gaps else ["Nothing missing.", ""]
+            rows += csv_rows(b, reps)
+    if not any_block:
+        md.append("No complete runs of the requested methods were found.\n")
+    paths = [out / "table1.md", out / "table1.tex", out / "table1.csv"]
+    paths[0].write_text("\n".join(md))
+    paths[1].write_text("\n".join(tex))
+    fields = [
+        "sigma_init",
+        "metric",
+        "task",
+        "env",
+        "method",
+        "n",
+        "seeds",
+        "mean",
+        "se",
+        "iqm",
+        "iqm_low",
+        "iqm_high",
+        "best",
+    ]
+    with open(paths[2], "w", newline="") as f:
+        w = csv.DictWriter(f, fields, restval="")
+        w.writeheader()
+        w.writerows(
+            {k: (v if not (isinstance(v, float) and math.isnan(v)) else "") for k, v in r.items()}
+            for r in rows
+        )
+    return paths
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dirs", nargs="+", type=Path, help="run directories or trees of them (e.g. runs/)")
+    p.add_argument("--out", type=Path, default=Path("plots/out"))
+    p.add_argument("--methods", default=",".join(TABLE1_LABELS), help=f"columns, from {', '.join(LABELS)}")
+    p.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples")
+    p.add_argument(
+        "--tasks", help="comma-separated task names (default: all found but the high-dimensional ones)"
+    )
+    args = p.parse_args(argv)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in LABELS]
+    if bad:
+        p.error(f"unknown method(s) {bad}; choose from {', '.join(LABELS)}")
+    runs, incomplete = load_runs(args.run_dirs)
+    # Table 1 is the MuJoCo tasks; the high-dimensional ones are Fig. 8's.
+    wanted = set(args.tasks.split(",")) if args.tasks else {r.task for r in runs} - HIGHDIM_TASKS
+    dropped = sorted({r.task for r in runs} - wanted)
+    if dropped:
+        print(f"note: leaving out tasks {', '.join(dropped)} (choose with --tasks)")
+    runs = [r for r in runs if r.task in wanted]
+    paths = write_tables(runs, incomplete, args.out, methods, args.reps)
+    print(paths[0].read_text())
+    print("wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

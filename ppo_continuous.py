@@ -1,0 +1,777 @@
+"""PPO for bounded continuous control with a choice of policy head (the paper's Experimental Setup).
+
+A faithful port of CleanRL's `ppo_continuous_action.py` (the paper's PPO), with two differences, both
+the paper's: the initial scale is `--sigma-init` 0.5 (CleanRL: 1.0), and every task's actions are
+rescaled to [-1, 1]. The policy head (policies.py) turns the actor's output into a distribution; the
+loop never asks which head it holds. Per run it logs to TensorBoard, episodes.csv, updates.csv and an
+atomically written summary.json, all in one directory under `--logdir`.
+
+    python ppo_continuous.py --policy sa-tgaussian --env HalfCheetah-v4
+    python ppo_continuous.py --help
+
+Speed without changing the algorithm (same hyperparameters, same gradient steps, the same arithmetic
+where the tests compare it bit for bit): one torch thread; the per-step path is only the actor's forward
+(in numpy) and the head's sample, because the parameters do not change during a rollout, so values and
+old log-probs come from one batched pass after it; GAE in numpy; a same-step vector env without
+SyncVectorEnv's per-step overhead; a one-sample path for the normalisation statistics; parameters and
+gradients in one flat buffer each, so zeroing, clipping and Adam are a few ops on one tensor.
+"""
+
+import argparse
+import ast
+import csv
+import importlib
+import inspect
+import json
+import os
+import random
+import sys
+import time
+import typing
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch.utils.tensorboard import SummaryWriter
+
+import toy_envs  # noqa: F401  (registers ToyTarget-v0 and ToyTargetBound-v0)
+from policies import make_head
+
+
+@dataclass
+class Args:
+    exp_name: str = ""
+    """the run directory's name under --logdir (default: env__policy__seed__time); sweeps name runs"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` (as CleanRL; this trainer runs on CPU)"""
+    torch_threads: int = 1
+    """torch intra-op threads; 1 is fastest at these sizes (2 made CleanRL's update 10x slower here)"""
+    logdir: str = "runs"
+    """directory under which each run gets its own directory"""
+    save_model: bool = False
+    """whether to save the agent's state_dict (and the observation statistics) in the run directory"""
+    eval_episodes: int = 0
+    """number of deterministic evaluation episodes (the head's deterministic action) after training"""
+
+    # Algorithm specific arguments
+    env: str = "HalfCheetah-v4"
+    """the id of the gymnasium environment (bounded Box action space)"""
+    policy: str = "gaussian"
+    """the policy head: gaussian, capg, beta, logit, tgaussian, sa-tgaussian or gbounds"""
+    sigma_init: float = 0.5
+    """initial scale of the policy distribution (the paper's 0.5; CleanRL's is 1.0)"""
+    k: float = 2.0
+    """exponent k of the scale discount of sa-tgaussian (eq. 8)"""
+    d_min: float = 0.01
+    """discount at the bounds d_min of sa-tgaussian (eq. 8)"""
+    total_timesteps: int = 1000000
+    """total timesteps of the experiments"""
+    learning_rate: float = 3e-4
+    """the learning rate of the optimizer"""
+    num_envs: int = 1
+    """the number of parallel game environments"""
+    num_steps: int = 2048
+    """the number of steps to run in each environment per policy rollout"""
+    anneal_lr: bool = True
+    """Toggle learning rate annealing for policy and value networks"""
+    gamma: float = 0.99
+    """the discount factor gamma"""
+    gae_lambda: float = 0.95
+    """the lambda for the general advantage estimation"""
+    num_minibatches: int = 32
+    """the number of mini-batches"""
+    update_epochs: int = 10
+    """the K epochs to update the policy"""
+    norm_adv: bool = True
+    """Toggles advantages normalization"""
+    clip_coef: float = 0.2
+    """the surrogate clipping coefficient"""
+    clip_vloss: bool = True
+    """Toggles whether or not to use a clipped loss for the value function, as per the paper."""
+    ent_coef: float = 0.0
+    """coefficient of the entropy (0.01 with the gaussian head is the paper's GEntmax)"""
+    vf_coef: float = 0.5
+    """coefficient of the value function"""
+    max_grad_norm: float = 0.5
+    """the maximum norm for the gradient clipping"""
+    target_kl: float | None = None
+    """the target KL divergence threshold"""
+
+
+def _field_docs(cls) -> dict:
+    """The one-line docstring under each dataclass field, for --help."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    return {
+        a.target.id: b.value.value
+        for a, b in zip(body, body[1:])
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
+    }
+
+
+def _int(text: str) -> int:
+    """An int flag that also takes '1e6'."""
+    value = float(text)
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text}")
+    return int(value)
+
+
+def parse_args(argv=None) -> Args:
+    """CLI flags from the dataclass fields, named as CleanRL's (--total-timesteps, --no-anneal-lr)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    docs = _field_docs(Args)
+    for f, kind in typing.get_type_hints(Args).items():
+        flag, default = "--" + f.replace("_", "-"), getattr(Args, f)
+        if kind is bool:
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=docs[f])
+        else:
+            kind = {int: _int, float | None: float}.get(kind, kind)
+            parser.add_argument(flag, type=kind, default=default, help=f"{docs[f]} (default: {default})")
+    return Args(**vars(parser.parse_args(argv)))
+
+
+class ConfigError(ValueError):
+    """Bad input (flags, env id, action space): the message names the fix; the CLI prints it alone."""
+
+
+# ----------------------------------------------------------------------------------------------------
+# Environments
+# ----------------------------------------------------------------------------------------------------
+ABAR_THRESHOLD = 0.99
+"""An env action component counts as a boundary action when |a| > 0.99 (the paper's aBAR)."""
+
+# Env-id prefixes whose environments another package registers on import: (modules, how to install).
+ENV_PROVIDERS = {
+    "dm_control/": (("shimmy", "dm_control"), 'pip install "shimmy[dm-control]" (shimmy + dm-control)'),
+    "h1hand-": (
+        ("humanoid_bench",),
+        "install humanoid_bench from its repository (carlosferrazza/humanoid-bench)",
+    ),
+}
+
+
+def at_bound(action):
+    """Boundary-action indicator of an env action in [-1, 1] (numpy or torch)."""
+    return abs(action) > ABAR_THRESHOLD
+
+
+class RecordBoundaryRate(gym.Wrapper):
+    """Adds the episode's aBAR (fraction of action components at a bound) to RecordEpisodeStatistics' info."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self._at_bound = self._components = 0
+
+    def reset(self, **kwargs):
+        self._at_bound = self._components = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._at_bound += int(np.count_nonzero(at_bound(action)))
+        self._components += action.size
+        if "episode" in info:
+            info["episode"]["abar"] = self._at_bound / self._components
+        return obs, reward, terminated, truncated, info
+
+
+class OneSampleRunningMeanStd(gym.wrappers.utils.RunningMeanStd):
+    """gymnasium's RunningMeanStd with a short path for the single sample an env step gives it.
+
+    For one sample the batch mean is the sample and the batch variance 0, so the parallel update
+    (update_mean_var_count_from_moments) reduces to the few ops below, with the same results bit for bit
+    (tests/test_train.py checks it). np.mean and np.var of one row cost ~20 us a call on this CPU, and
+    NormalizeObservation and NormalizeReward each call update() every step.
+    """
+
+    def update(self, x):
+        if len(x) != 1:
+            return super().update(x)
+        delta = x[0] - self.mean
+        tot_count = self.count + 1
+        self.mean = self.mean + delta / tot_count
+        self.var = (self.var * self.count + np.square(delta) * self.count / tot_count) / tot_count
+        self.count = tot_count
+
+
+def make_raw_env(env_id: str) -> gym.Env:
+    """gym.make with errors that name the fix, and the action-space checks this trainer needs."""
+    prefix = next((p for p in ENV_PROVIDERS if env_id.startswith(p)), None)
+    if prefix:  # importing the provider registers its envs (CleanRL does this for dm_control)
+        modules, fix = ENV_PROVIDERS[prefix]
+        try:
+            gym.register_envs(tuple(importlib.import_module(m) for m in modules))
+        except ImportError as e:
+            raise ConfigError(
+                f"environment {env_id!r} needs a package that is not installed ({e}): {fix}"
+            ) from e
+    try:
+        env = gym.make(env_id)
+    except gym.error.UnregisteredEnv as e:
+        raise ConfigError(
+            f"unknown environment {env_id!r}: {e} (gymnasium.pprint_registry() lists the known ids)"
+        ) from e
+    except ImportError as e:
+        if "mujoco<3" not in str(e):
+            raise
+        import mujoco
+
+        newer = env_id.replace("-v4", "-v5")
+        raise ConfigError(
+            f"{env_id} runs only on mujoco<3 and mujoco {mujoco.__version__} is installed "
+            "(gymnasium refuses it). "
+            f'Fix: pip install "mujoco<3" (wheels exist for Python <= 3.11; this is Python '
+            f"{sys.version_info.major}.{sys.version_info.minor}), or train on {newer} instead; "
+            f"this trainer does not swap tasks silently."
+        ) from e
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        env.close()
+        raise ConfigError(
+            f"{env_id} has a {type(space).__name__} action space: this trainer needs a continuous Box space"
+        )
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        env.close()
+        raise ConfigError(
+            f"{env_id}'s action space {space} is unbounded: "
+            "the heads need finite bounds to rescale to [-1, 1]"
+        )
+    return env
+
+
+def make_env(env_id: str, gamma: float):
+    """CleanRL's wrapper stack, with RescaleAction to [-1, 1] where CleanRL has ClipAction.
+
+    No ClipAction: in gymnasium 1.x it turns the action space into (-inf, inf), and the head already maps
+    its sample into [-1, 1] (clip, tanh, bounded support, ...). The bounds are read from the raw env.
+    """
+
+    def thunk():
+        env = make_raw_env(env_id)
+        env = gym.wrappers.FlattenObservation(env)  # deal with dm_control's Dict observation space
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        # The paper: l = -1, u = 1 for all tasks (float32 bounds, so gymnasium does not warn of a cast).
+        env = gym.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))
+        env = RecordBoundaryRate(env)  # sees the [-1, 1] action the head produced
+        env = gym.wrappers.NormalizeObservation(env)
+        env.obs_rms.__class__ = OneSampleRunningMeanStd  # same statistics, a faster update
+        # The clips are np.clip's, written as the array method and as min/max of a float: np.clip's own
+        # dispatch costs ~3 us a call here, twice a step.
+        env = gym.wrappers.TransformObservation(env, lambda obs: obs.clip(-10, 10), env.observation_space)
+        env = gym.wrappers.NormalizeReward(env, gamma=gamma)
+        env.return_rms.__class__ = OneSampleRunningMeanStd
+        env = gym.wrappers.TransformReward(env, lambda reward: min(max(reward, -10.0), 10.0))
+        return env
+
+    return thunk
+
+
+class SameStepVectorEnv:
+    """num_envs environments stepped in turn, each reset in the same step that ends its episode.
+
+    This is gymnasium's SyncVectorEnv with autoreset_mode=SAME_STEP, cut down to what the loop uses.
+    Same-step, because gymnasium 1.x defaults to next-step autoreset: the step after an episode ends
+    ignores the action and returns reward 0 and the reset observation, so a loop written for the old API
+    stores one junk transition per episode. Here every step is a real transition: the step that ends an
+    episode returns the next episode's first observation and the finished episode's statistics. Not
+    SyncVectorEnv itself, because its per-step info merging and copying cost ~45 us a step on this CPU,
+    about 15% of a whole training step.
+    """
+
+    def __init__(self, env_fns):
+        self.envs = [fn() for fn in env_fns]
+        self.num_envs = len(self.envs)
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self._obs = np.zeros((self.num_envs,) + self.single_observation_space.shape, np.float32)
+
+    def reset(self, seed: int) -> np.ndarray:
+        """Env i is seeded with seed + i, as SyncVectorEnv does."""
+        for i, env in enumerate(self.envs):
+            self._obs[i] = env.reset(seed=seed + i)[0]
+        return self._obs
+
+    def step(self, actions: np.ndarray):
+        """Returns (obs, rewards, terminations, truncations, finished); finished lists (env index,
+        RecordEpisodeStatistics' "episode" info) of the episodes that ended in this step. The returned obs
+        array is reused by the next step: copy it before stepping again."""
+        rewards = np.zeros(self.num_envs, np.float32)
+        terminations = np.zeros(self.num_envs, bool)
+        truncations = np.zeros(self.num_envs, bool)
+        finished = []
+        for i, env in enumerate(self.envs):
+            obs, rewards[i], terminations[i], truncations[i], info = env.step(actions[i])
+            if terminations[i] or truncations[i]:
+                # The final observation is dropped: CleanRL does not bootstrap truncated episodes either.
+                finished.append((i, info["episode"]))
+                obs, _ = env.reset()
+            self._obs[i] = obs
+        return self._obs, rewards, terminations, truncations, finished
+
+    def close(self):
+        for env in self.envs:
+            env.close()
+
+
+def make_envs(env_id: str, num_envs: int, gamma: float) -> SameStepVectorEnv:
+    return SameStepVectorEnv([make_env(env_id, gamma) for _ in range(num_envs)])
+
+
+def find_wrapper(env: gym.Env, cls: type) -> gym.Env:
+    while not isinstance(env, cls):
+        env = env.env
+    return env
+
+
+# ----------------------------------------------------------------------------------------------------
+# Agent
+# ----------------------------------------------------------------------------------------------------
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class MLP(nn.Module):
+    """CleanRL's 64-64 tanh network with orthogonal init. The forward calls the layers' functions, not
+    the three Linear modules as nn.Sequential would, which costs ~15 us more per call here."""
+
+    def __init__(self, in_dim: int, out_dim: int, out_std: float):
+        super().__init__()
+        self.l1 = layer_init(nn.Linear(in_dim, 64))
+        self.l2 = layer_init(nn.Linear(64, 64))
+        self.l3 = layer_init(nn.Linear(64, out_dim), std=out_std)
+
+    def numpy_forward(self):
+        """The same forward in numpy, on views of the live weights, for the rollout's batch of one: there
+        torch's per-op overhead (~6 us an op on this CPU) is most of the cost, ~35 us against ~8 us."""
+        (w1, b1), (w2, b2), (w3, b3) = [
+            (layer.weight.detach().numpy().T, layer.bias.detach().numpy())
+            for layer in (self.l1, self.l2, self.l3)
+        ]
+        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+
+    def forward(self, x):
+        x = torch.tanh(F.linear(x, self.l1.weight, self.l1.bias))
+        x = torch.tanh(F.linear(x, self.l2.weight, self.l2.bias))
+        return F.linear(x, self.l3.weight, self.l3.bias)
+
+
+class Agent(nn.Module):
+    """Separate actor and critic as CleanRL's; the head (with its learnable state-independent log-scale,
+    where it has one) is a submodule, so the optimizer sees its parameters."""
+
+    def __init__(self, obs_dim: int, head: nn.Module):
+        super().__init__()
+        self.critic = MLP(obs_dim, 1, 1.0)
+        self.actor = MLP(obs_dim, head.n_outputs, 0.01)
+        self.head = head
+
+
+class FlatAdam:
+    """torch.optim.Adam and nn.utils.clip_grad_norm_ over a module's parameters kept in one flat buffer.
+
+    Every parameter and its gradient become views into one flat tensor each. Autograd accumulates into an
+    existing .grad in place, so backward fills the flat gradient; zeroing, clipping and the Adam step are
+    then a few ops on one tensor, instead of torch.optim's bookkeeping and loops over 13 tensors. The
+    arithmetic is that of torch's single-tensor Adam and of clip_grad_norm_, op for op (tests/test_train.py
+    checks it bit for bit against them); on this CPU it saves ~0.4 ms of a ~1.5 ms minibatch step.
+    """
+
+    def __init__(self, module: nn.Module, lr: float, eps: float = 1e-5, betas=(0.9, 0.999)):
+        params = list(module.parameters())
+        self.param = torch.cat([p.detach().reshape(-1) for p in params])
+        self.grad = torch.zeros_like(self.param)
+        offset = 0
+        for p in params:
+            n = p.numel()
+            p.data = self.param[offset : offset + n].view_as(p)
+            p.grad = self.grad[offset : offset + n].view_as(p)
+            offset += n
+        self.exp_avg = torch.zeros_like(self.param)
+        self.exp_avg_sq = torch.zeros_like(self.param)
+        self.lr, self.eps, (self.beta1, self.beta2), self.steps = lr, eps, betas, 0
+
+    def zero_grad(self):
+        self.grad.zero_()
+
+    def clip_grad_norm_(self, max_norm: float):
+        """grad *= min(max_norm / (||grad|| + 1e-6), 1), the norm taken over all parameters at once."""
+        total_norm = torch.linalg.vector_norm(torch.linalg.vector_norm(self.grad).unsqueeze(0))
+        self.grad.mul_(torch.clamp(max_norm / (total_norm + 1e-6), max=1.0))
+
+    @torch.no_grad()
+    def step(self):
+        self.steps += 1
+        self.exp_avg.lerp_(self.grad, 1 - self.beta1)
+        self.exp_avg_sq.mul_(self.beta2).addcmul_(self.grad, self.grad, value=1 - self.beta2)
+        bias_correction1 = 1 - self.beta1 ** float(self.steps)
+        bias_correction2 = 1 - self.beta2 ** float(self.steps)
+        denom = (self.exp_avg_sq.sqrt() / bias_correction2**0.5).add_(self.eps)
+        self.param.addcdiv_(self.exp_avg, denom, value=-self.lr / bias_correction1)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Outputs
+# ----------------------------------------------------------------------------------------------------
+EPISODE_FIELDS = ["global_step", "return", "length", "aBAR"]
+# updates.csv columns: charts/<name> in TensorBoard for the first five, the losses under their tags.
+UPDATE_FIELDS = [
+    "global_step", "aBAR_rollout", "scale", "action_std", "learning_rate", "SPS", "losses/value_loss",
+    "losses/policy_loss", "losses/entropy", "losses/old_approx_kl", "losses/approx_kl", "losses/clipfrac",
+    "losses/explained_variance",
+]  # fmt: skip
+
+
+def write_json_atomic(path: str, data: dict) -> None:
+    """Write then rename, so a reader (a sweep, a plot) never sees a half-written file."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+
+
+def mean_or_none(values):
+    return float(np.mean(values)) if len(values) else None
+
+
+def run_dir_for(args: Args) -> str:
+    """--logdir/--exp-name when a name is given (the sweep's contract), else a fresh CleanRL-style name."""
+    if args.exp_name:
+        run_dir = os.path.join(args.logdir, args.exp_name)
+        if os.path.exists(os.path.join(run_dir, "summary.json")):
+            raise ConfigError(f"{run_dir} already holds a run: remove it or choose another --exp-name")
+        return run_dir
+    name = f"{args.env.replace('/', '-')}__{args.policy}__{args.seed}__{int(time.time())}"
+    run_dir, suffix = os.path.join(args.logdir, name), 1
+    while os.path.exists(run_dir):  # two runs started in the same second
+        run_dir, suffix = os.path.join(args.logdir, f"{name}_{suffix}"), suffix + 1
+    return run_dir
+
+
+def evaluate(args: Args, agent: Agent, train_env: gym.Env) -> tuple:
+    """Deterministic episodes (the head's deterministic action) with the training run's observation
+    statistics, frozen. Returns (returns, aBARs) of the episodes."""
+    env = make_env(args.env, args.gamma)()
+    norm = find_wrapper(env, gym.wrappers.NormalizeObservation)
+    norm.obs_rms = find_wrapper(train_env, gym.wrappers.NormalizeObservation).obs_rms
+    norm.update_running_mean = False
+    find_wrapper(env, gym.wrappers.NormalizeReward).update_running_mean = False
+    returns, abars = [], []
+    obs, _ = env.reset(seed=args.seed + 10_000)
+    with torch.inference_mode():
+        while len(returns) < args.eval_episodes:
+            out = agent.actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+            action = agent.head.deterministic(out)[0].numpy()
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                returns.append(float(info["episode"]["r"]))
+                abars.append(float(info["episode"]["abar"]))
+                obs, _ = env.reset()
+    env.close()
+    return returns, abars
+
+
+# ----------------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------------
+def train(args: Args) -> dict:
+    """Run PPO as CleanRL's script does; return the summary that is also written to summary.json."""
+    batch_size = args.num_envs * args.num_steps
+    if batch_size % args.num_minibatches:
+        raise ConfigError(
+            f"the batch (num_envs * num_steps = {args.num_envs} * {args.num_steps} = {batch_size}) is not "
+            f"divisible by --num-minibatches {args.num_minibatches}: choose a divisor of {batch_size}"
+        )
+    minibatch_size = batch_size // args.num_minibatches
+    num_iterations = args.total_timesteps // batch_size
+    if num_iterations < 1:
+        raise ConfigError(
+            f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)"
+        )
+    run_dir = run_dir_for(args)  # checked now, made once the env and the head are known to be good
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(args.torch_threads)
+    # Argument validation of torch.distributions costs several ops per call; the heads are tested with it on.
+    torch.distributions.Distribution.set_default_validate_args(False)
+
+    envs = make_envs(args.env, args.num_envs, args.gamma)
+    obs_shape = envs.single_observation_space.shape
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    try:
+        head = make_head(args.policy, act_dim, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
+    except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
+        envs.close()
+        raise ConfigError(str(e)) from e
+    agent = Agent(int(np.prod(obs_shape)), head)
+    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=1e-5)
+
+    os.makedirs(run_dir, exist_ok=True)
+    writer = SummaryWriter(run_dir)
+    hparams = {**vars(args), "batch_size": batch_size, "minibatch_size": minibatch_size,
+               "num_iterations": num_iterations}  # fmt: skip
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in hparams.items()])),
+    )
+    episodes_file = open(os.path.join(run_dir, "episodes.csv"), "w", newline="")
+    updates_file = open(os.path.join(run_dir, "updates.csv"), "w", newline="")
+    episodes_csv = csv.DictWriter(episodes_file, EPISODE_FIELDS)
+    updates_csv = csv.DictWriter(updates_file, UPDATE_FIELDS)
+    episodes_csv.writeheader()
+    updates_csv.writeheader()
+    episodes, updates = [], []  # rows of the two CSV files, for the summary
+
+    # ALGO Logic: Storage setup, (steps, envs) as CleanRL's, in numpy with torch views of the same memory.
+    obs = np.zeros((args.num_steps, args.num_envs) + obs_shape, np.float32)
+    samples = np.zeros((args.num_steps, args.num_envs, act_dim), np.float32)
+    rewards = np.zeros((args.num_steps, args.num_envs), np.float32)
+    dones = np.zeros((args.num_steps, args.num_envs), np.float32)
+    b_obs = torch.from_numpy(obs).reshape((-1,) + obs_shape)  # flatten the batch: views, no copies
+    b_samples = torch.from_numpy(samples).reshape(-1, act_dim)
+
+    global_step = 0
+    start_time = time.time()
+    train_seconds = None  # set when the last update is done
+    seconds = {"rollout": 0.0, "update": 0.0}  # wall time of the two phases (update includes GAE)
+    status = "interrupted"
+    extra = {}  # evaluation results
+
+    def summary() -> dict:
+        """final_* are means over the episodes (and updates) that end in the last 10% of the steps run."""
+        late = 0.9 * global_step
+        late_episodes = [e for e in episodes if e["global_step"] > late]
+        late_updates = [u for u in updates if u["global_step"] > late]
+        return {
+            "env": args.env, "policy": args.policy, "seed": args.seed, "sigma_init": args.sigma_init,
+            "k": args.k, "d_min": args.d_min, "ent_coef": args.ent_coef,
+            "total_timesteps": args.total_timesteps,
+            "global_step": global_step,
+            "final_return": mean_or_none([e["return"] for e in late_episodes]),
+            "final_abar": mean_or_none([e["aBAR"] for e in late_episodes]),
+            "final_action_std": mean_or_none([u["action_std"] for u in late_updates]),
+            "episodes": len(episodes),
+            "sps": int(global_step / max(train_seconds or time.time() - start_time, 1e-9)),
+            "status": status, "run_dir": run_dir, "seconds": dict(seconds),
+        }  # fmt: skip
+
+    try:
+        # TRY NOT TO MODIFY: start the game
+        next_obs = envs.reset(seed=args.seed)
+        next_done = np.zeros(args.num_envs, np.float32)
+        for iteration in range(1, num_iterations + 1):
+            # Annealing the rate if instructed to do so.
+            if args.anneal_lr:
+                frac = 1.0 - (iteration - 1.0) / num_iterations
+                optimizer.lr = frac * args.learning_rate
+            rollout_start = time.perf_counter()
+
+            # ------------------------------------------------------------------ rollout
+            # Only the actor's forward (in numpy, see MLP.numpy_forward) and the head's sample per step;
+            # values and log-probs come batched below.
+            actor = agent.actor.numpy_forward()
+            with torch.inference_mode():
+                for step in range(args.num_steps):
+                    global_step += args.num_envs
+                    obs[step] = next_obs
+                    dones[step] = next_done
+                    sample = head.sample(torch.from_numpy(actor(obs[step])))
+                    samples[step] = sample.numpy()
+                    next_obs, reward, terminations, truncations, finished = envs.step(
+                        head.env_action(sample).numpy()
+                    )
+                    # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done = terminated
+                    # or truncated, so a time-limit end is not bootstrapped either (V = 0 after it).
+                    next_done = np.logical_or(terminations, truncations).astype(np.float32)
+                    rewards[step] = reward
+                    for _, episode in finished:
+                        row = {"global_step": global_step, "return": float(episode["r"]),
+                               "length": int(episode["l"]), "aBAR": episode["abar"]}  # fmt: skip
+                        episodes.append(row)
+                        episodes_csv.writerow(row)
+                        writer.add_scalar("charts/episodic_return", row["return"], global_step)
+                        writer.add_scalar("charts/episodic_length", row["length"], global_step)
+                        writer.add_scalar("charts/aBAR", row["aBAR"], global_step)
+            update_start = time.perf_counter()
+            seconds["rollout"] += update_start - rollout_start
+
+            # ------------------------------------------------------------------ batched pass
+            # The parameters did not change during the rollout: one pass gives the values and old
+            # log-probs a per-step computation would give, plus the rollout's diagnostics.
+            with torch.no_grad():
+                out = agent.actor(b_obs)
+                b_logprobs = head.log_prob(out, b_samples)
+                all_values = agent.critic(torch.cat([b_obs, torch.as_tensor(next_obs, dtype=torch.float32)]))
+                abar_rollout = at_bound(head.env_action(b_samples)).float().mean().item()
+                scale = head.scale(out).mean().item()
+                action_std = head.action_std(out).mean().item()
+            values = all_values[:batch_size].numpy().reshape(args.num_steps, args.num_envs)
+            next_value = all_values[batch_size:].numpy().reshape(args.num_envs)
+
+            # ------------------------------------------------------------------ advantages (GAE)
+            # delta_t = r_t + gamma * V(s_{t+1}) * (1 - d_{t+1}) - V(s_t)
+            # A_t     = delta_t + gamma * lambda * (1 - d_{t+1}) * A_{t+1}
+            # d_{t+1} is the done flag of the step after t (next_done after the last step).
+            nextnonterminal = 1.0 - np.concatenate([dones[1:], next_done[None]])
+            nextvalues = np.concatenate([values[1:], next_value[None]])
+            deltas = rewards + args.gamma * nextvalues * nextnonterminal - values
+            advantages = np.zeros_like(rewards)
+            lastgaelam = np.zeros(args.num_envs, np.float32)
+            for t in reversed(range(args.num_steps)):
+                advantages[t] = lastgaelam = (
+                    deltas[t] + args.gamma * args.gae_lambda * nextnonterminal[t] * lastgaelam
+                )
+            returns = advantages + values
+
+            b_advantages = torch.from_numpy(advantages.reshape(-1))
+            b_returns = torch.from_numpy(returns.reshape(-1))
+            b_values = torch.from_numpy(values.reshape(-1))
+
+            # ------------------------------------------------------------------ update
+            b_inds = np.arange(batch_size)
+            ratios = []  # every minibatch's ratio, for clipfrac after the update
+            for epoch in range(args.update_epochs):
+                np.random.shuffle(b_inds)
+                # One gather per epoch, then each minibatch is a slice: the same rows as CleanRL's
+                # b_x[mb_inds], at one index op per tensor and epoch instead of per minibatch.
+                perm = torch.from_numpy(b_inds)
+                e_obs, e_samples, e_logprobs = b_obs[perm], b_samples[perm], b_logprobs[perm]
+                e_advantages, e_returns, e_values = b_advantages[perm], b_returns[perm], b_values[perm]
+                for start in range(0, batch_size, minibatch_size):
+                    mb = slice(start, start + minibatch_size)
+                    out = agent.actor(e_obs[mb])
+                    newlogprob = head.log_prob(out, e_samples[mb])
+                    # With ent_coef 0 (the default) the entropy term of the loss is exactly 0 and only the
+                    # last minibatch's value is logged (as CleanRL logs it): compute it there alone.
+                    if args.ent_coef != 0:
+                        entropy = head.entropy(out)
+                    elif start + minibatch_size == batch_size:
+                        with torch.no_grad():
+                            entropy = head.entropy(out)
+                    else:
+                        entropy = torch.zeros(())
+                    newvalue = agent.critic(e_obs[mb])
+                    logratio = newlogprob - e_logprobs[mb]
+                    ratio = logratio.exp()
+                    ratios.append(ratio.detach())
+
+                    mb_advantages = e_advantages[mb]
+                    if args.norm_adv:
+                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+
+                    # Policy loss
+                    pg_loss1 = -mb_advantages * ratio
+                    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+                    # Value loss
+                    newvalue = newvalue.view(-1)
+                    mb_returns = e_returns[mb]
+                    if args.clip_vloss:
+                        mb_values = e_values[mb]
+                        v_loss_unclipped = (newvalue - mb_returns) ** 2
+                        v_clipped = mb_values + torch.clamp(
+                            newvalue - mb_values, -args.clip_coef, args.clip_coef
+                        )
+                        v_loss_clipped = (v_clipped - mb_returns) ** 2
+                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                    else:
+                        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
+
+                    entropy_loss = entropy.mean()
+                    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.clip_grad_norm_(args.max_grad_norm)
+                    optimizer.step()
+
+                # calculate approx_kl http://joschu.net/blog/kl-approx.html
+                # CleanRL computes it in every minibatch but only uses the epoch's last one (target_kl, logs).
+                with torch.no_grad():
+                    old_approx_kl = (-logratio).mean()
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                if args.target_kl is not None and approx_kl > args.target_kl:
+                    break
+            # CleanRL's mean of the per-minibatch clip fractions (the minibatches have equal sizes).
+            clipfrac = ((torch.stack(ratios) - 1.0).abs() > args.clip_coef).float().mean()
+
+            seconds["update"] += time.perf_counter() - update_start
+            var_y = np.var(returns)
+            explained_var = np.nan if var_y == 0 else 1 - np.var(returns - values) / var_y
+
+            # TRY NOT TO MODIFY: record rewards for plotting purposes
+            sps = int(global_step / (time.time() - start_time))
+            row = {
+                "global_step": global_step, "aBAR_rollout": abar_rollout, "scale": scale,
+                "action_std": action_std,
+                "learning_rate": optimizer.lr, "SPS": sps,
+                "losses/value_loss": v_loss.item(), "losses/policy_loss": pg_loss.item(),
+                "losses/entropy": entropy_loss.item(), "losses/old_approx_kl": old_approx_kl.item(),
+                "losses/approx_kl": approx_kl.item(), "losses/clipfrac": clipfrac.item(),
+                "losses/explained_variance": float(explained_var),
+            }  # fmt: skip
+            updates.append(row)
+            updates_csv.writerow(row)
+            for key in UPDATE_FIELDS[1:]:
+                writer.add_scalar(
+                    key if key.startswith("losses/") else f"charts/{key}", row[key], global_step
+                )
+            episodes_file.flush()
+            updates_file.flush()
+            recent = mean_or_none([e["return"] for e in episodes[-10:]])
+            print(
+                f"[{args.policy} {args.env} seed {args.seed}] "
+                f"step {global_step:>8}/{num_iterations * batch_size} "
+                f"| {sps:>5} SPS | return(last 10) "
+                f"{'   n/a' if recent is None else f'{recent:8.1f}'} | aBAR {abar_rollout:.3f} "
+                f"| scale {scale:.3f} | action std {action_std:.3f}",
+                flush=True,
+            )
+
+        train_seconds = time.time() - start_time
+        if args.save_model:
+            model_path = os.path.join(run_dir, "agent.cleanrl_model")
+            torch.save(agent.state_dict(), model_path)
+            rms = find_wrapper(envs.envs[0], gym.wrappers.NormalizeObservation).obs_rms
+            np.savez(os.path.join(run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
+            print(f"model saved to {model_path}")
+        if args.eval_episodes > 0:
+            eval_returns, eval_abars = evaluate(args, agent, envs.envs[0])
+            for idx, episodic_return in enumerate(eval_returns):
+                writer.add_scalar("eval/episodic_return", episodic_return, idx)
+            extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))
+            print(
+                f"eval: mean return {extra['eval_return']:.1f} "
+                f"over {args.eval_episodes} deterministic episodes"
+            )
+        status = "complete"
+    finally:
+        # Written on success, Ctrl-C and errors alike; an exception then propagates unchanged.
+        result = {**summary(), **extra}
+        write_json_atomic(os.path.join(run_dir, "summary.json"), result)
+        episodes_file.close()
+        updates_file.close()
+        writer.close()
+        envs.close()
+    return result
+
+
+if __name__ == "__main__":
+    cli_args = parse_args()
+    try:
+        train(cli_args)
+    except ConfigError as e:  # bad input: say what to fix, without a traceback
+        sys.exit(f"error: {e}")
+    except KeyboardInterrupt:  # Ctrl-C: summary.json already says "interrupted"
+        sys.exit(130)

@@ -1,0 +1,444 @@
+"""Run a grid of ppo_continuous.py trainings: env x method/variant x seed (run_sweep.sh).
+
+    bash run_sweep.sh table1 -j 2              # the paper's Table 1, sigma_init 0.5
+    bash run_sweep.sh ablation-k --dry-run     # list the runs and their count
+    bash run_sweep.sh table1 --envs Hopper-v4 --seeds 1-3 -- --num-steps 128
+
+Each run is one trainer process in its own directory LOGDIR/<env>__<variant>__s<seed>,
+named only by its settings, so rerunning a sweep skips what is complete and redoes
+what was interrupted or failed. Arguments after `--` go to every trainer call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import importlib.metadata
+import importlib.util
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from variants import D_MIN, METHODS, SIGMA_INIT, K, variant_name
+
+ROOT = Path(__file__).resolve().parent
+DEFAULT_TIMESTEPS = 1_000_000  # CleanRL's ppo_continuous_action default; the paper gives no budget
+TRAINER_ENV_VAR = "TGPPO_TRAINER"  # lets tests (or a cluster wrapper) swap the trainer command
+GRACE_SECONDS = 15.0  # after Ctrl-C, time a trainer gets to write its "interrupted" summary
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+def note(msg: str) -> None:
+    # Notes about task choices go to stderr, so --dry-run's stdout is only the runs.
+    print(msg, file=sys.stderr)
+
+
+def pusher_id(log=note) -> str:
+    """Pusher-v4 where it runs, else Pusher-v5: Gymnasium refuses Pusher-v4 on mujoco >= 3
+    (Gymnasium issue 950: its model XML no longer loads the same), while the other v4
+    tasks still run on mujoco 3+."""
+    try:
+        version = importlib.metadata.version("mujoco")
+    except importlib.metadata.PackageNotFoundError:
+        log("note: mujoco is not installed; using Pusher-v4 as in the paper")
+        return "Pusher-v4"
+    if int(version.split(".")[0]) < 3:
+        log(f"note: mujoco {version} < 3, so Pusher-v4 as in the paper")
+        return "Pusher-v4"
+    log(f"note: mujoco {version} >= 3 cannot run Pusher-v4 (Gymnasium issue 950); using Pusher-v5")
+    return "Pusher-v5"
+
+
+def mujoco_tasks(log=note) -> list[str]:
+    # The paper's eight MuJoCo tasks, version v4 (Experimental Setup).
+    return [
+        "HalfCheetah-v4",
+        "Walker2d-v4",
+        "Ant-v4",
+        "Hopper-v4",
+        "Humanoid-v4",
+        "Swimmer-v4",
+        pusher_id(log),
+        "Reacher-v4",
+    ]
+
+
+def installed(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def highdim_tasks(log=note) -> list[str]:
+    """DMC dog tasks (shimmy's gymnasium ids) always; HumanoidBench tasks only where
+    humanoid_bench is importable, since it is not on PyPI (install it from its repo)."""
+    tasks = ["dm_control/dog-walk-v0", "dm_control/dog-run-v0"]
+    if not (installed("shimmy") and installed("dm_control")):
+        log(
+            "warning: the dm_control/ tasks need `pip install shimmy[dm-control]`;"
+            " their runs will fail until then"
+        )
+    if installed("humanoid_bench"):
+        tasks += ["h1hand-walk-v0", "h1hand-reach-v0"]
+    else:
+        log("note: humanoid_bench is not installed; leaving out h1hand-walk-v0 and h1hand-reach-v0")
+    return tasks
+
+
+# --------------------------------------------------------------------------- presets
+
+
+@dataclass
+class Preset:
+    tasks: object  # callable(log) -> list of env ids, resolved only when the preset is used
+    methods: list[str]
+    seeds: list[int]
+    sigma_inits: list[float] = field(default_factory=lambda: [SIGMA_INIT])
+    ks: list[float] = field(default_factory=lambda: [K])
+    d_mins: list[float] = field(default_factory=lambda: [D_MIN])
+
+
+TABLE1_METHODS = ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian"]
+TEN_SEEDS = list(range(1, 11))  # MuJoCo results average 10 seeds, high-dim ones 5
+
+PRESETS: dict[str, Preset] = {
+    "table1": Preset(mujoco_tasks, TABLE1_METHODS, TEN_SEEDS),
+    # Beta's std cannot exceed 0.5 for alpha, beta > 1, so the paper drops it here.
+    "table1-sigma1": Preset(
+        mujoco_tasks, [m for m in TABLE1_METHODS if m != "beta"], TEN_SEEDS, sigma_inits=[1.0]
+    ),
+    "bias": Preset(mujoco_tasks, ["gaussian", "gentmax", "gbounds"], TEN_SEEDS),
+    "ablation-dmin": Preset(mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, d_mins=[0.001, 0.01, 0.1, 0.5, 2.0]),
+    "ablation-k": Preset(mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, ks=[1.0, 2.0, 3.0, 4.0]),
+    "highdim": Preset(highdim_tasks, ["gaussian", "tgaussian", "sa-tgaussian"], list(range(1, 6))),
+}
+
+
+# --------------------------------------------------------------------------- runs
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    env: str
+    method: str  # a slug of variants.METHODS
+    seed: int
+    sigma_init: float
+    k: float
+    d_min: float
+    total_timesteps: int
+
+    @property
+    def run_id(self) -> str:
+        variant = variant_name(
+            self.method, self.sigma_init, self.k, self.d_min, self.total_timesteps, DEFAULT_TIMESTEPS
+        )
+        return f"{self.env.replace('/', '-')}__{variant}__s{self.seed}"
+
+    def trainer_args(self, logdir: Path) -> list[str]:
+        m = METHODS[self.method]
+        return [
+            "--env", self.env,
+            "--policy", m.policy,
+            "--seed", str(self.seed),
+            "--total-timesteps", str(self.total_timesteps),
+            "--sigma-init", f"{self.sigma_init:g}",
+            "--k", f"{self.k:g}",
+            "--d-min", f"{self.d_min:g}",
+            "--ent-coef", f"{m.ent_coef:g}",
+            "--logdir", str(logdir),
+            "--exp-name", self.run_id,
+        ]  # fmt: skip
+
+
+def expand(preset: Preset, envs: list[str], total_timesteps: int) -> list[RunSpec]:
+    """The grid, in an order that finishes whole seeds of all cells first, so a sweep
+    stopped halfway still gives every (task, method) cell some seeds."""
+    specs = []
+    for seed in preset.seeds:
+        for env in envs:
+            for method in preset.methods:
+                uses = METHODS[method].policy == "sa-tgaussian"
+                for sigma in preset.sigma_inits:
+                    # k and d_min grids only multiply the head that reads them.
+                    for k in preset.ks if uses else [K]:
+                        for d_min in preset.d_mins if uses else [D_MIN]:
+                            specs.append(RunSpec(env, method, seed, sigma, k, d_min, total_timesteps))
+    return list(dict.fromkeys(specs))  # drop duplicates, keep order
+
+
+def run_dir(logdir: Path, spec: RunSpec) -> Path:
+    """Where the trainer writes a run: --logdir joined with --exp-name."""
+    return logdir / spec.run_id
+
+
+def log_path(logdir: Path, spec: RunSpec) -> Path:
+    # Outside the run directory, so clearing a stale run keeps the log of its failure.
+    return logdir / "logs" / f"{spec.run_id}.log"
+
+
+def read_summary(path: Path) -> dict | None:
+    try:
+        return json.loads((path / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def is_complete(logdir: Path, spec: RunSpec) -> bool:
+    s = read_summary(run_dir(logdir, spec))
+    return (
+        bool(s)
+        and s.get("status") == "complete"
+        and int(s.get("total_timesteps", -1)) == spec.total_timesteps
+    )
+
+
+@dataclass
+class Result:
+    spec: RunSpec
+    status: str  # done | skipped | failed | interrupted
+    log: Path
+    seconds: float = 0.0
+    detail: str = ""
+
+
+class LocalBackend:
+    """Runs one spec as a child process on this machine.
+
+    A backend is just `run(spec) -> Result` plus `interrupt()`; a cluster backend
+    (e.g. ray) can replace this class without touching the grid or the resume logic.
+    """
+
+    def __init__(self, trainer: list[str], logdir: Path, extra_args: list[str]):
+        self.trainer, self.logdir, self.extra_args = trainer, logdir, extra_args
+        self.stopping = threading.Event()
+        self._procs: dict[int, subprocess.Popen] = {}
+        self._lock = threading.Lock()
+
+    def run(self, spec: RunSpec) -> Result:
+        log = log_path(self.logdir, spec)
+        if self.stopping.is_set():
+            return Result(spec, "interrupted", log, detail="not started")
+        stale = run_dir(self.logdir, spec)
+        if stale.exists():
+            # An incomplete run restarts from scratch; its old curves would otherwise
+            # mix into the new ones (TensorBoard keeps every event file it finds).
+            shutil.rmtree(stale)
+        cmd = self.trainer + spec.trainer_args(self.logdir) + self.extra_args
+        # One torch/BLAS thread per run: the workers already fill the cores.
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+        log.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.time()
+        with open(log, "a") as f:
+            f.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
+            f.flush()
+            with self._lock:  # so that interrupt() sees every process started before it
+                if self.stopping.is_set():
+                    return Result(spec, "interrupted", log, detail="not started")
+                # Own session: the terminal's Ctrl-C reaches only the sweep, which then
+                # stops each run itself (and whatever the run spawned) in order.
+                proc = subprocess.Popen(
+                    cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True
+                )
+                self._procs[proc.pid] = proc
+            rc = proc.wait()
+            with self._lock:
+                self._procs.pop(proc.pid, None)
+        seconds = time.time() - t0
+        if self.stopping.is_set():
+            return Result(spec, "interrupted", log, seconds, f"exit code {rc}")
+        if rc != 0:
+            return Result(spec, "failed", log, seconds, f"exit code {rc}")
+        if not is_complete(self.logdir, spec):
+            return Result(spec, "failed", log, seconds, "exit code 0 but no complete summary.json")
+        return Result(spec, "done", log, seconds)
+
+    def interrupt(self) -> None:
+        """SIGINT every running trainer, then SIGKILL the process groups that outlive the grace time."""
+        with self._lock:
+            self.stopping.set()
+            procs = list(self._procs.values())
+        if threading.current_thread() is threading.main_thread():
+            # A second Ctrl-C skips the grace time instead of orphaning the runs.
+            signal.signal(signal.SIGINT, lambda *_: [_signal_group(p, signal.SIGKILL) for p in procs])
+        for p in procs:
+            _signal_group(p, signal.SIGINT)
+        deadline = time.time() + GRACE_SECONDS
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.time()))
+            except subprocess.TimeoutExpired:
+                _signal_group(p, signal.SIGKILL)
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)  # the child leads its own group (start_new_session)
+    except ProcessLookupError:
+        pass
+
+
+def run_all(specs: list[RunSpec], backend: LocalBackend, workers: int, log=print) -> list[Result]:
+    results: list[Result] = []
+    todo = []
+    for spec in specs:
+        if is_complete(backend.logdir, spec):
+            results.append(Result(spec, "skipped", log_path(backend.logdir, spec)))
+        else:
+            todo.append(spec)
+    log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers")
+    pool = cf.ThreadPoolExecutor(max_workers=workers)
+    futures = {pool.submit(backend.run, s): s for s in todo}
+    pending = set(futures)
+    try:
+        while pending:
+            # A timeout keeps the main thread able to take KeyboardInterrupt.
+            finished, pending = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                r = fut.result()
+                results.append(r)
+                line = (
+                    f"[{len(results)}/{len(specs)}] {r.status}: {r.spec.run_id} ({r.seconds:.0f}s) {r.detail}"
+                )
+                log(line.rstrip())
+    except KeyboardInterrupt:
+        log("\ninterrupted: stopping running trainers ...")
+        backend.interrupt()
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
+        for fut in pending:
+            if fut.cancelled():
+                results.append(
+                    Result(
+                        futures[fut],
+                        "interrupted",
+                        log_path(backend.logdir, futures[fut]),
+                        detail="not started",
+                    )
+                )
+            else:
+                results.append(fut.result())
+    pool.shutdown(wait=True)
+    return results
+
+
+def report(results: list[Result], log=print) -> int:
+    by = {s: [r for r in results if r.status == s] for s in ("done", "skipped", "failed", "interrupted")}
+    log("\nsummary: " + ", ".join(f"{len(v)} {k}" for k, v in by.items()))
+    for r in by["failed"]:
+        log(f"  failed: {r.spec.run_id} ({r.detail}); log: {r.log}")
+    started = [r for r in by["interrupted"] if r.detail != "not started"]
+    for r in started:
+        log(f"  interrupted: {r.spec.run_id}; log: {r.log}")
+    if by["interrupted"]:
+        log("rerun the same command to resume: complete runs are skipped")
+        return 130
+    return 1 if by["failed"] else 0
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def parse_list(text: str, cast=str) -> list:
+    """Comma-separated values; integers also take ranges, `1-5,8`."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if cast is int and "-" in part[1:]:
+            lo, hi = part.split("-", 1)
+            out.extend(range(int(lo), int(hi) + 1))
+        else:
+            out.append(cast(part))
+    return out
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="run_sweep.sh",
+        description="Run a preset grid of ppo_continuous.py trainings, resumably. "
+        "Arguments after `--` are passed to every trainer call.",
+    )
+    p.add_argument("preset", choices=sorted(PRESETS))
+    p.add_argument("-j", "--jobs", type=int, default=default_workers(), help="parallel runs (default: cores)")
+    p.add_argument("--envs", help="comma-separated env ids instead of the preset's")
+    p.add_argument(
+        "--policies", help=f"comma-separated methods instead of the preset's; from {', '.join(METHODS)}"
+    )
+    p.add_argument("--seeds", help="seeds instead of the preset's, e.g. 1-3 or 1,4,7")
+    p.add_argument("--total-timesteps", type=int, default=DEFAULT_TIMESTEPS)
+    p.add_argument(
+        "--logdir", type=Path, default=ROOT / "runs", help="default: runs/ in the repo, shared by all presets"
+    )
+    p.add_argument("--dry-run", action="store_true", help="print the runs and their count, run nothing")
+    p.add_argument(
+        "--trainer",
+        default=os.environ.get(TRAINER_ENV_VAR),
+        help=f"trainer command (default: ${TRAINER_ENV_VAR} or `python ppo_continuous.py`)",
+    )
+    return p
+
+
+def specs_from_args(args: argparse.Namespace, log=note) -> list[RunSpec]:
+    preset = PRESETS[args.preset]
+    if args.policies:
+        methods = parse_list(args.policies)
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+        preset = replace(preset, methods=methods)
+    if args.seeds:
+        preset = replace(preset, seeds=parse_list(args.seeds, int))
+    envs = parse_list(args.envs) if args.envs else preset.tasks(log)
+    return expand(preset, envs, args.total_timesteps)
+
+
+def _raise_interrupt(signum, frame):
+    # SIGTERM (e.g. from a job scheduler) stops the sweep the way Ctrl-C does.
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1 :]
+    args = build_parser().parse_args(argv)
+    specs = specs_from_args(args)
+    logdir = args.logdir.resolve()
+    trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
+    if args.dry_run:
+        complete = 0
+        for s in specs:
+            done = is_complete(logdir, s)
+            complete += done
+            print(("[complete] " if done else "") + shlex.join(trainer + s.trainer_args(logdir) + extra))
+        print(f"{len(specs)} runs ({complete} complete, {len(specs) - complete} to run)")
+        return 0
+    # Also for SIGINT: a sweep started with `&` from a script inherits SIGINT ignored, and
+    # so would its trainers, which then could not write their "interrupted" summaries.
+    signal.signal(signal.SIGINT, _raise_interrupt)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    results = run_all(specs, LocalBackend(trainer, logdir, extra), max(1, args.jobs))
+    return report(results)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""Fake run directories in the trainer's output format, for the plot and sweep tests.
+
+write_run() writes what ppo_continuous.py writes for one run (summary.json,
+episodes.csv, updates.csv) with made-up but plausible numbers; make_run_set() lays out a
+small sweep covering every figure's preset, named as sweep.py names runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sweep import DEFAULT_TIMESTEPS, RunSpec
+from variants import METHODS
+
+UPDATE_COLUMNS = ["global_step", "aBAR_rollout", "scale", "action_std", "learning_rate", "losses/value_loss"]
+EPISODE_COLUMNS = ["global_step", "return", "length", "aBAR"]
+
+
+def write_run(
+    run_dir: Path,
+    env: str,
+    policy: str,
+    seed: int,
+    sigma_init=0.5,
+    k=2.0,
+    d_min=0.01,
+    ent_coef=0.0,
+    total_timesteps=2048,
+    status="complete",
+    base_return=100.0,
+) -> Path:
+    rng = np.random.default_rng(abs(hash((env, policy, seed, sigma_init, k, d_min, ent_coef))) % 2**32)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    steps = np.linspace(total_timesteps / 8, total_timesteps, 8).astype(int)
+    abar = np.clip(0.3 * np.linspace(0.5, 1, len(steps)) + rng.normal(0, 0.02, len(steps)), 0, 1)
+    std = sigma_init * np.linspace(1, 0.6, len(steps))
+    with open(run_dir / "updates.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(UPDATE_COLUMNS)
+        for s, a, sd in zip(steps, abar, std):
+            w.writerow([s, a, sd, sd, 3e-4, rng.random()])
+    ep_steps = np.sort(rng.integers(1, total_timesteps, 12))
+    returns = base_return * ep_steps / total_timesteps + rng.normal(0, 5, ep_steps.size)
+    with open(run_dir / "episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(EPISODE_COLUMNS)
+        for s, r in zip(ep_steps, returns):
+            w.writerow([s, r, 32, rng.random() * 0.3])
+    summary = {
+        "env": env,
+        "policy": policy,
+        "seed": seed,
+        "sigma_init": sigma_init,
+        "k": k,
+        "d_min": d_min,
+        "ent_coef": ent_coef,
+        "total_timesteps": total_timesteps,
+        "global_step": total_timesteps if status == "complete" else total_timesteps // 2,
+        "final_return": float(returns[-4:].mean()),
+        "final_abar": float(abar[-1]),
+        "final_action_std": float(std[-1]),
+        "sps": 1000.0,
+        "status": status,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary))
+    return run_dir
+
+
+def make_run_set(root: Path, seeds=(1, 2, 3), tasks=("HalfCheetah-v4", "Hopper-v4")) -> Path:
+    """Table 1 (both sigma_inits), bias, both ablations and one high-dimensional task."""
+    specs = []
+    for seed in seeds:
+        for env in tasks:
+            for m in ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian", "gentmax", "gbounds"]:
+                specs.append(RunSpec(env, m, seed, 0.5, 2.0, 0.01, DEFAULT_TIMESTEPS))
+            for m in ["gaussian", "sa-tgaussian"]:
+                specs.append(RunSpec(env, m, seed, 1.0, 2.0, 0.01, DEFAULT_TIMESTEPS))
+            specs += [
+                RunSpec(env, "sa-tgaussian", seed, 0.5, 2.0, d, DEFAULT_TIMESTEPS) for d in (0.001, 0.1)
+            ]
+            specs += [RunSpec(env, "sa-tgaussian", seed, 0.5, k, 0.01, DEFAULT_TIMESTEPS) for k in (1.0, 3.0)]
+        for m in ["gaussian", "tgaussian", "sa-tgaussian"]:
+            specs.append(RunSpec("dm_control/dog-walk-v0", m, seed, 0.5, 2.0, 0.01, DEFAULT_TIMESTEPS))
+    for i, s in enumerate(dict.fromkeys(specs)):
+        m = METHODS[s.method]
+        write_run(
+            root / s.run_id,
+            s.env,
+            m.policy,
+            s.seed,
+            s.sigma_init,
+            s.k,
+            s.d_min,
+            m.ent_coef,
+            base_return=100.0 + 10 * (i % 7),
+        )
+    # One interrupted run, which every reader must leave out.
+    write_run(root / "Hopper-v4__gaussian__s9", "Hopper-v4", "gaussian", 9, status="interrupted")
+    return root

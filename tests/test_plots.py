@@ -1,0 +1,222 @@
+"""Table 1 and the figures: the paper's Norm row, the analytic figures against scipy,
+and every figure and table written from a small synthetic run set."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from scipy import stats
+from synthetic_runs import make_run_set
+
+from plots import analytic, data, make_figures, table1, training
+from variants import LABELS, METHODS, method_label
+
+# --------------------------------------------------------------------------- Table 1
+
+TASKS = ["HalfCheetah", "Walker2d", "Ant", "Hopper", "Humanoid", "Swimmer", "Pusher", "Reacher"]
+METHODS6 = ["Gaussian", "CAPG", "Beta", "Logit", "TGaussian", "SA-TGaussian"]
+# The paper's Table 1 means, sigma_init = 0.5 (rows TASKS, columns METHODS6).
+PAPER_05 = [
+    [5165, 5399, 4749, 5175, 5216, 5554],
+    [3153, 2871, 2622, 3559, 2746, 3619],
+    [4001, 4124, 3393, 4099, 4164, 3972],
+    [1705, 1723, 1448, 1365, 1825, 1488],
+    [3059, 3045, 4102, 2434, 2074, 3599],
+    [77.23, 81.32, 70.99, 62.85, 59.74, 72.54],
+    [-38.20, -42.34, -48.16, -42.31, -40.91, -41.06],
+    [-6.04, -5.28, -5.03, -5.63, -4.75, -4.88],
+]
+NORM_05 = [0.609, 0.679, 0.311, 0.451, 0.554, 0.747]
+# sigma_init = 1.0, Beta left out as in the paper.
+PAPER_1 = [
+    [1631, 2454, 3665, 4508, 4473],
+    [3214, 3111, 3227, 2392, 3279],
+    [3423, 3760, 3878, 3793, 4169],
+    [1502, 1630, 1432, 1465, 1462],
+    [2729, 3184, 3348, 1856, 2742],
+    [85.24, 82.91, 90.33, 51.56, 95.62],
+    [-49.92, -49.18, -52.26, -46.91, -45.73],
+    [-6.89, -6.45, -6.36, -4.81, -5.30],
+]
+NORM_1 = [0.373, 0.604, 0.549, 0.435, 0.812]
+
+
+def _norm(table, methods):
+    means = {t: dict(zip(methods, row)) for t, row in zip(TASKS, table)}
+    got = data.minmax_normalised_means(means)
+    return [round(got[m][0], 3) for m in methods], [got[m][1] for m in methods]
+
+
+def test_norm_row_reproduces_paper_sigma_05():
+    scores, n_tasks = _norm(PAPER_05, METHODS6)
+    assert scores == NORM_05
+    assert n_tasks == [8] * 6
+
+
+def test_norm_row_reproduces_paper_sigma_1():
+    methods = [m for m in METHODS6 if m != "Beta"]
+    scores, _ = _norm(PAPER_1, methods)
+    assert scores[1:] == NORM_1[1:]
+    # Gaussian comes out 0.37352, printed 0.374 against the paper's 0.373: the sum of
+    # its 8 task terms is 0.0042 too high. The printed means are rounded (to the unit
+    # for returns > 1000), and within that rounding one term alone, Hopper's
+    # (1502 - 1432) / (1630 - 1432), moves by up to 0.007: the paper most likely
+    # normalised its unrounded means.
+    exact = data.minmax_normalised_means({t: dict(zip(methods, r)) for t, r in zip(TASKS, PAPER_1)})
+    assert exact["Gaussian"][0] == pytest.approx(0.373, abs=6e-4)
+
+
+def test_numbers_formatted_as_in_the_paper():
+    pairs = {
+        (5165, 173.2): "5165 ± 173.2",
+        (77.23, 1.49): "77.23 ± 1.49",
+        (-38.2, 2.5): "-38.20 ± 2.50",
+        (-6.04, 0.92): "-6.04 ± 0.92",
+        (1631, 26.55): "1631 ± 26.55",
+        (2742, 926.3): "2742 ± 926.3",
+    }
+    for (m, s), text in pairs.items():
+        assert f"{table1.fmt(m)} ± {table1.fmt(s)}" == text
+
+
+def test_iqm_ci_is_stratified_and_brackets_the_point():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 1, 10), rng.normal(5, 1, 10)
+    point, lo, hi = data.iqm_ci([a, b], reps=2000)
+    assert point == pytest.approx(stats.trim_mean(np.concatenate([a, b]), 0.25))
+    assert lo < point < hi
+    assert data.iqm_ci([np.ones(4)]) == (1.0, 1.0, 1.0)  # nothing to resample
+
+
+def test_method_labels_cover_every_method():
+    for m in METHODS.values():
+        assert method_label({"policy": m.policy, "ent_coef": m.ent_coef}) == m.label
+    assert sorted(LABELS) == sorted(
+        ["Gaussian", "CAPG", "Beta", "Logit", "TGaussian", "SA-TGaussian", "GEntmax", "GBounds"]
+    )
+
+
+@pytest.fixture(scope="module")
+def run_set(tmp_path_factory):
+    return make_run_set(tmp_path_factory.mktemp("runs"))
+
+
+def test_table1_from_runs_says_what_is_missing(run_set, tmp_path):
+    # Take seed 3 of Hopper / CAPG away: the table must still come out and say so.
+
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    shutil.rmtree(runs_dir / "Hopper-v4__capg__s3")
+    assert table1.main([str(runs_dir), "--out", str(tmp_path / "out"), "--reps", "200"]) == 0
+    md = (tmp_path / "out" / "table1.md").read_text()
+    assert "Hopper / CAPG: 2 of 3 seeds (missing 3)" in md
+    assert "Hopper-v4__gaussian__s9" in md  # the incomplete run is named, not used
+    assert "| **Norm** |" in md and "Norm IQM" in md and "Final aBAR" in md
+    assert "dog-walk" not in md.split("Tasks:")[0]  # high-dimensional tasks are Fig. 8's
+    assert "sigma_init = 1.0" in md and "Beta: no runs" in md  # the sigma 1.0 block has no Beta
+    tex = (tmp_path / "out" / "table1.tex").read_text()
+    assert r"\textbf{" in tex and r"$\pm$" in tex
+    rows = (tmp_path / "out" / "table1.csv").read_text().splitlines()
+    assert rows[0].startswith("sigma_init,metric,task")
+    assert any(",Norm," in r for r in rows)
+
+
+def test_table1_norm_row_from_runs_matches_cell_means(run_set, tmp_path):
+    runs, _ = data.load_runs([run_set])
+    [block] = [b for b in table1.build_blocks(runs, "final_return", METHODS6, 100) if b.sigma_init == 0.5]
+    means = block.means()
+    assert data.minmax_normalised_means(means) == block.norm()
+    assert set(means) == {"HalfCheetah", "Hopper", "dog-walk"}
+
+
+# --------------------------------------------------------------------------- analytic figures
+
+
+def test_fig1_clipped_gaussian_boundary_bins_hold_the_clipped_tails():
+    for p in analytic.fig1_data(sigma=0.5, bins=20):
+        mu, s, e = p["mu"], p["sigma"], p["edges"]
+        assert p["mass"].sum() == pytest.approx(1.0, abs=1e-12)
+        if p["method"] == "Gaussian":
+            assert p["point_low"] == pytest.approx(stats.norm.cdf((-1 - mu) / s), abs=1e-12)
+            assert p["point_high"] == pytest.approx(stats.norm.sf((1 - mu) / s), abs=1e-12)
+            # The boundary bin = its own density mass + everything clipped onto the bound.
+            assert p["mass"][0] == pytest.approx(stats.norm.cdf((e[1] - mu) / s), abs=1e-12)
+            assert p["mass"][-1] == pytest.approx(stats.norm.sf((e[-2] - mu) / s), abs=1e-12)
+            np.testing.assert_allclose(p["pdf"], stats.norm.pdf(p["x"], mu, s), atol=1e-12)
+        else:
+            tn = stats.truncnorm((-1 - mu) / s, (1 - mu) / s, loc=mu, scale=s)
+            assert p["point_low"] == p["point_high"] == 0
+            np.testing.assert_allclose(p["mass"], np.diff(tn.cdf(e)), atol=1e-10)
+            np.testing.assert_allclose(p["pdf"], tn.pdf(p["x"]), atol=1e-9)
+    # Fig. 1's point: at mu = u the Gaussian puts half its mass on the bound.
+    at_u = next(p for p in analytic.fig1_data() if p["mu"] == 1 and p["method"] == "Gaussian")
+    assert at_u["point_high"] == pytest.approx(0.5)
+
+
+def _ref_d(mu, k, d_min):
+    """Eq. 8 written out independently (with |mu - c| as Fig. 3's symmetric curves show)."""
+    low, high = -1.0, 1.0
+    h, c = (high - low) / 2, (high + low) / 2
+    return np.abs(h**k - np.abs(mu - c) ** k) ** (1 / k) / h * (1 - d_min) + d_min
+
+
+def test_fig2_boundary_rates_against_scipy():
+    d = analytic.fig2_data(mu_gauss=3.0, mu_trunc=0.95, sigma=0.5)
+    g = d["gaussian"]
+    assert g["bar"] == pytest.approx(stats.norm.cdf(-0.99, 3, 0.5) + stats.norm.sf(0.99, 3, 0.5))
+    assert g["point_high"] == pytest.approx(stats.norm.sf(1, 3, 0.5))
+    for key, sigma in (("plain", 0.5), ("adjusted", 0.5 * _ref_d(0.95, 2, 0.01))):
+        tn = stats.truncnorm((-1 - 0.95) / sigma, (1 - 0.95) / sigma, loc=0.95, scale=sigma)
+        assert d[key]["sigma"] == pytest.approx(sigma)
+        assert d[key]["bar"] == pytest.approx(tn.cdf(-0.99) + tn.sf(0.99), rel=1e-9)
+        np.testing.assert_allclose(d[key]["pdf"], tn.pdf(d[key]["x"]), rtol=1e-9)
+    # The scale-adjusted policy is more decisive on the bound than the plain one.
+    assert d["adjusted"]["bar"] > d["plain"]["bar"]
+
+
+def test_fig3_discount_against_eq8():
+    d = analytic.fig3_data()
+    for k, y in d["by_k"].items():
+        np.testing.assert_allclose(y, _ref_d(d["mu"], k, 0.01), atol=1e-12)
+    for dm, y in d["by_d_min"].items():
+        np.testing.assert_allclose(y, _ref_d(d["mu"], 2, dm), atol=1e-12)
+        assert y[0] == pytest.approx(dm) and y[len(y) // 2] == pytest.approx(1.0)
+
+
+def test_fig4_adjusted_densities_against_scipy():
+    d = analytic.fig4_data(sigma=0.5)
+    for c in d["curves"]:
+        mu = c["mu"]
+        assert c["sigma_adj"] == pytest.approx(0.5 * _ref_d(mu, 2, 0.01))
+        for key, s in (("plain", 0.5), ("adjusted", c["sigma_adj"])):
+            tn = stats.truncnorm((-1 - mu) / s, (1 - mu) / s, loc=mu, scale=s)
+            np.testing.assert_allclose(c[key], tn.pdf(d["x"]), rtol=1e-8)
+    np.testing.assert_allclose(d["d"], _ref_d(d["x"], 2, 0.01), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- every figure
+
+
+@pytest.mark.parametrize("name", list(make_figures.FIGURES))
+def test_every_figure_writes_png_and_pdf(name, run_set, tmp_path):
+    written = make_figures.make([name], [run_set], tmp_path, log=lambda *_: None)[name]
+    assert {p.suffix for p in written} == {".png", ".pdf"}
+    assert all(p.stat().st_size > 1000 for p in written)
+
+
+def test_run_figures_skip_when_their_runs_are_absent(tmp_path):
+    notes = []
+    assert training.fig9([], tmp_path, log=notes.append) == []
+    assert notes and "skipped" in notes[0]
+
+
+def test_seed_curves_mean_and_se():
+    class R:  # two seeds, constant 1 and 3 over the same steps
+        def __init__(self, v):
+            self.episodes = {"global_step": np.array([10.0, 50, 100]), "return": np.full(3, v)}
+
+    x, mean, se = data.seed_curves([R(1.0), R(3.0)], "episodes", "return", bins=5)
+    np.testing.assert_allclose(mean, 2.0)
+    np.testing.assert_allclose(se, 1.0)  # std(ddof=1) sqrt(2) / sqrt(2)
+    assert x[0] > 0 and x[-1] < 100

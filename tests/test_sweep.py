@@ -1,0 +1,188 @@
+"""run_sweep.sh / sweep.py: preset sizes, overrides, resume, failures, Ctrl-C, and one
+real toy-task run through the trainer."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+FAKE = f"{sys.executable} {ROOT / 'tests' / 'fake_trainer.py'}"
+
+
+def dry_run_count(capsys, *args) -> int:
+    assert sweep.main([*args, "--dry-run"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    return int(last.split()[0])
+
+
+@pytest.mark.parametrize(
+    "preset, runs",
+    [
+        ("table1", 8 * 6 * 10),  # 480: 8 MuJoCo tasks x 6 heads x 10 seeds
+        ("table1-sigma1", 8 * 5 * 10),  # no Beta
+        ("bias", 8 * 3 * 10),
+        ("ablation-dmin", 8 * 5 * 10),
+        ("ablation-k", 8 * 4 * 10),
+    ],
+)
+def test_preset_dry_run_counts(capsys, preset, runs):
+    assert dry_run_count(capsys, preset) == runs
+
+
+def test_highdim_counts_humanoidbench_only_where_installed(capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "installed", lambda module: True)
+    assert dry_run_count(capsys, "highdim") == 4 * 3 * 5
+    monkeypatch.setattr(sweep, "installed", lambda module: module != "humanoid_bench")
+    assert dry_run_count(capsys, "highdim") == 2 * 3 * 5
+    notes = []
+    assert "h1hand-walk-v0" not in sweep.highdim_tasks(notes.append)
+    assert any("humanoid_bench is not installed" in n for n in notes)
+
+
+def test_run_sweep_sh_table1_is_480_runs():
+    out = subprocess.run(
+        ["bash", str(ROOT / "run_sweep.sh"), "table1", "--dry-run"],
+        env=dict(os.environ, PYTHON=sys.executable),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    lines = out.stdout.strip().splitlines()
+    assert lines[-1].startswith("480 runs")
+    assert len(lines) == 481
+    assert "Pusher-v" in out.stderr  # says which Pusher and why
+
+
+@pytest.mark.parametrize("mujoco_version, pusher", [("2.3.7", "Pusher-v4"), ("3.1.6", "Pusher-v5")])
+def test_pusher_version_follows_mujoco(monkeypatch, mujoco_version, pusher):
+    monkeypatch.setattr(sweep.importlib.metadata, "version", lambda name: mujoco_version)
+    notes = []
+    assert sweep.pusher_id(notes.append) == pusher
+    assert mujoco_version in notes[0]
+
+
+def test_overrides_and_run_names(capsys, tmp_path):
+    args = f"ablation-dmin --envs Hopper-v4,Swimmer-v4 --seeds 1-3 --total-timesteps 4096 --logdir {tmp_path}"
+    args = args.split()
+    assert dry_run_count(capsys, *args) == 2 * 5 * 3
+    specs = sweep.specs_from_args(sweep.build_parser().parse_args(args), log=lambda *_: None)
+    names = {s.run_id for s in specs}
+    assert "Hopper-v4__sa-tgaussian_dmin0.1_T4096__s2" in names
+    assert "Swimmer-v4__sa-tgaussian_T4096__s3" in names  # d_min 0.01 is the default: not in the name
+    # GEntmax is the gaussian head with ent_coef 0.01; k and d_min don't multiply it.
+    bias = sweep.specs_from_args(
+        sweep.build_parser().parse_args(["bias", "--policies", "gentmax", "--seeds", "1"])
+    )
+    assert len(bias) == 8
+    cmd = bias[0].trainer_args(tmp_path)
+    assert cmd[cmd.index("--policy") + 1] == "gaussian" and cmd[cmd.index("--ent-coef") + 1] == "0.01"
+
+
+def test_shared_runs_have_one_name_across_presets():
+    # ablation-k's k = 2 and ablation-dmin's d_min = 0.01 are table1's SA-TGaussian runs.
+    ids = {
+        p: {s.run_id for s in sweep.expand(sweep.PRESETS[p], ["Hopper-v4"], sweep.DEFAULT_TIMESTEPS)}
+        for p in ("table1", "ablation-k", "ablation-dmin")
+    }
+    assert "Hopper-v4__sa-tgaussian__s1" in ids["table1"] & ids["ablation-k"] & ids["ablation-dmin"]
+
+
+def _sweep(logdir, *extra, env=None, **kw):
+    args = "table1 --envs ToyTarget-v0 --policies gaussian,tgaussian --seeds 1-2 --total-timesteps 256 -j 2"
+    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), *extra]
+    env = dict(os.environ, TGPPO_TRAINER=FAKE, **(env or {}))
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, **kw)
+
+
+def _status(logdir, run_id):
+    return json.loads((Path(logdir) / run_id / "summary.json").read_text())["status"]
+
+
+def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
+    # First pass: seed 2 fails; the other runs finish, and the failure is reported with its log.
+    first = _sweep(tmp_path, env={"FAKE_FAIL_SEEDS": "2"})
+    assert first.returncode == 1, first.stdout + first.stderr
+    assert "2 done, 0 skipped, 2 failed" in first.stdout
+    failed_log = tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2.log"
+    assert f"log: {failed_log}" in first.stdout
+    assert "fake failure" in failed_log.read_text()
+    assert "OMP_NUM_THREADS = 1" in failed_log.read_text()
+    # A run left interrupted (e.g. by a power cut) is redone too.
+    (tmp_path / "ToyTarget-v0__tgaussian_T256__s1" / "summary.json").write_text(
+        json.dumps({"status": "interrupted", "total_timesteps": 256})
+    )
+    second = _sweep(tmp_path)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "3 done, 1 skipped, 0 failed" in second.stdout
+    for seed in (1, 2):
+        for m in ("gaussian", "tgaussian"):
+            assert _status(tmp_path, f"ToyTarget-v0__{m}_T256__s{seed}") == "complete"
+    assert failed_log.read_text().count("=== ") == 2  # the log keeps both attempts
+    third = _sweep(tmp_path)
+    assert "0 done, 4 skipped" in third.stdout
+
+
+def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
+    args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)],
+        env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    logs = tmp_path / "logs"
+    deadline = time.time() + 30
+    while time.time() < deadline:  # wait until both workers' trainers are up
+        started = [p for p in logs.glob("*.log")] if logs.exists() else []
+        if len(started) == 2 and all("fake trainer" in p.read_text() for p in started):
+            break
+        time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail("the fake trainers never started")
+    t0 = time.time()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert time.time() - t0 < 10  # not the 60 s sleep
+    assert proc.returncode == 130, out
+    assert "0 done, 0 skipped, 0 failed, 3 interrupted" in out
+    # The trainers got SIGINT and wrote their interrupted summaries; the third never started.
+    assert (
+        sorted(_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in (1, 2)) == ["interrupted"] * 2
+    )
+    assert not (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists()
+    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3")
+    assert "3 done, 0 skipped" in again.stdout
+
+
+@pytest.mark.skipif(not (ROOT / "ppo_continuous.py").exists(), reason="ppo_continuous.py not written yet")
+def test_real_trainer_run_on_toy_task_then_table(tmp_path):
+    args = "table1 --envs ToyTarget-v0 --policies sa-tgaussian --seeds 1 --total-timesteps 512 -j 1"
+    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)]
+    cmd += ["--", "--num-steps", "128"]  # one tiny rollout per update
+    env = {k: v for k, v in os.environ.items() if k != "TGPPO_TRAINER"}
+    first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
+    log = next((tmp_path / "logs").glob("*.log")).read_text()
+    assert first.returncode == 0, first.stdout + log
+    run_dir = tmp_path / "ToyTarget-v0__sa-tgaussian_T512__s1"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["global_step"] >= 512
+    assert (run_dir / "episodes.csv").exists() and (run_dir / "updates.csv").exists()
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
+    assert "0 done, 1 skipped" in again.stdout
+    from plots import data
+
+    runs, incomplete = data.load_runs([tmp_path])
+    assert [r.label for r in runs] == ["SA-TGaussian"] and not incomplete
+    assert data.seed_curves(runs, "updates", "aBAR_rollout") is not None

@@ -1,0 +1,424 @@
+"""ppo_continuous.py: outputs, aBAR at initialisation, same-step autoreset, learning on the toy tasks,
+the env wrappers, bad input, determinism, interruption, and the speed paths (flat Adam, one-sample
+statistics, numpy actor) against the code they replace.
+
+Trainings run in-process through train(args) on a few thousand steps; one subprocess checks the CLI's
+error path.
+"""
+
+import contextlib
+import csv
+import importlib.util
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+import ppo_continuous as pc
+import toy_envs
+from policies import HEADS
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Toy-task config: 16 updates of 256 steps, 4 minibatches of 64 (CleanRL's default minibatch size); lr 1e-3
+# so a few thousand steps are enough for every head, the only change from the default hyperparameters.
+TOY = dict(total_timesteps=4096, num_steps=256, num_minibatches=4, learning_rate=1e-3)
+TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/aBAR", "charts/aBAR_rollout",
+        "charts/scale", "charts/action_std", "charts/SPS", "charts/learning_rate", "losses/value_loss",
+        "losses/policy_loss", "losses/entropy", "losses/old_approx_kl", "losses/approx_kl", "losses/clipfrac",
+        "losses/explained_variance"]  # fmt: skip
+# Final aBAR on ToyTargetBound-v0 (target +1) after those 4096 steps: the clipped Gaussians put their
+# location past the bound, where clipping returns exactly +1 (the bias works for them); the heads with
+# bounded support rarely sample |a| > 0.99 (the counter-bias); gbounds always acts at a bound.
+BOUND_TASK_ABAR = {"gaussian": (0.4, 1.0), "capg": (0.4, 1.0), "gbounds": (1.0, 1.0), "beta": (0.0, 0.15),
+                   "logit": (0.0, 0.15), "tgaussian": (0.0, 0.15), "sa-tgaussian": (0.0, 0.15)}  # fmt: skip
+SUMMARY_NUMBERS = ["seed", "sigma_init", "k", "d_min", "ent_coef", "total_timesteps", "global_step",
+                   "final_return", "final_abar", "final_action_std", "sps"]  # fmt: skip
+
+
+def run(tmp_path, **kw) -> dict:
+    """train() quietly; returns the summary it wrote."""
+    args = pc.Args(logdir=str(tmp_path), **kw)
+    with contextlib.redirect_stdout(io.StringIO()):
+        summary = pc.train(args)
+    with open(os.path.join(summary["run_dir"], "summary.json")) as f:
+        assert json.load(f) == json.loads(json.dumps(summary))
+    return summary
+
+
+def read_csv(run_dir, name):
+    with open(os.path.join(run_dir, name)) as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def events(run_dir):
+    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0, "tensors": 0})
+    ea.Reload()
+    return ea
+
+
+# ------------------------------------------------------------------------ learning
+@pytest.mark.parametrize("policy", list(HEADS))
+def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
+    for env in toy_envs.TOY_TARGETS:
+        s = run(tmp_path, env=env, policy=policy, **TOY)
+        assert s["status"] == "complete" and s["env"] == env and s["policy"] == policy
+        assert s["global_step"] == TOY["total_timesteps"] and s["episodes"] == TOY["total_timesteps"] // 32
+        for key in SUMMARY_NUMBERS:
+            assert isinstance(s[key], (int, float)) and math.isfinite(s[key]), (key, s[key])
+        episodes = read_csv(s["run_dir"], "episodes.csv")
+        returns = [e["return"] for e in episodes]
+        first = np.mean(returns[: len(returns) // 10])
+        # final_return: the episodes ending in the last 10% of the steps.
+        late = [e["return"] for e in episodes if e["global_step"] > 0.9 * s["global_step"]]
+        assert s["final_return"] == pytest.approx(np.mean(late))
+        # Per-episode returns have a standard deviation of ~1.5 here, so the means of 12-13 episodes have
+        # a standard error of ~0.4; every head gains 3.5 or more in these 4096 steps (gbounds on the
+        # interior target, whose best is -22.4, gains ~8).
+        assert s["final_return"] > first + 2.0, (env, first, s["final_return"])
+        if env == "ToyTargetBound-v0":
+            low, high = BOUND_TASK_ABAR[policy]
+            assert low <= s["final_abar"] <= high, s["final_abar"]
+        updates = read_csv(s["run_dir"], "updates.csv")
+        assert len(updates) == TOY["total_timesteps"] // TOY["num_steps"]
+        assert updates[0]["learning_rate"] == TOY["learning_rate"]  # annealed linearly from here
+        assert updates[-1]["learning_rate"] == pytest.approx(TOY["learning_rate"] / len(updates))
+        for row in updates:
+            assert all(math.isfinite(v) for v in row.values()), row
+            assert 0 <= row["aBAR_rollout"] <= 1 and row["scale"] > 0 and 0 < row["action_std"] <= 1
+    ea = events(s["run_dir"])
+    assert set(TAGS) <= set(ea.Tags()["scalars"])
+    assert len(ea.Scalars("charts/aBAR")) == s["episodes"]
+    assert "hyperparameters/text_summary" in ea.Tags()["tensors"]
+
+
+# -------------------------------------------------------------------- aBAR at init
+def _first_rollout(tmp_path, policy):
+    s = run(tmp_path, env="HalfCheetah-v4", policy=policy, total_timesteps=2048)
+    return read_csv(s["run_dir"], "updates.csv")[0]
+
+
+def test_abar_at_initialisation(tmp_path):
+    # One 2048-step rollout of HalfCheetah-v4 (6 action dims): n = 12288 independent components given mu.
+    # mu is within 0.08 of 0 (actor output init 0.01, |hidden| <= 8), sigma = 0.5.
+    n = 2048 * 6
+    gauss = _first_rollout(tmp_path, "gaussian")
+    p = 2 * (1 - 0.5 * math.erfc(-1.98 / math.sqrt(2)))  # P(|N(0, 0.5)| > 0.99) = 2(1 - Phi(1.98)) = 4.77%
+    se = math.sqrt(p * (1 - p) / n)  # 0.0019
+    # 4 standard errors, plus 0.003 for mu up to 0.08 away from 0 (p = 5.06% there).
+    assert abs(gauss["aBAR_rollout"] - p) < 4 * se + 0.003, gauss
+    assert gauss["scale"] == pytest.approx(0.5)
+    assert gauss["action_std"] == pytest.approx(0.48, abs=0.01)  # std of clip(N(0, 0.5), -1, 1)
+
+    trunc = _first_rollout(tmp_path, "tgaussian")
+    # TN(0, 0.5, -1, 1): P(|a| > 0.99) = 2 (Phi(2) - Phi(1.98)) / (2 Phi(2) - 1) = 0.23%
+    phi = [0.5 * math.erfc(-x / math.sqrt(2)) for x in (2.0, 1.98)]
+    q = 2 * (phi[0] - phi[1]) / (2 * phi[0] - 1)
+    assert abs(trunc["aBAR_rollout"] - q) < 4 * math.sqrt(q / n) + 0.001, trunc  # well below 1%
+    assert trunc["aBAR_rollout"] < 0.01 < gauss["aBAR_rollout"]
+
+
+# ----------------------------------------------------------------------- autoreset
+def test_same_step_autoreset_returns_the_next_episodes_first_observation():
+    envs = pc.SameStepVectorEnv([lambda: gym.wrappers.RecordEpisodeStatistics(gym.make("ToyTarget-v0"))] * 2)
+    obs = envs.reset(seed=0)
+    np.testing.assert_array_equal(obs, [[0, 1], [0, 1]])  # phase t/T, 1 - t/T
+    for t in range(1, 33):
+        obs, rewards, terminations, truncations, finished = envs.step(
+            np.full((2, 1), 0.3 + 0.1 * t, np.float32)
+        )
+        assert np.all(
+            rewards < 0
+        )  # a real step every time: the junk step of next-step autoreset has reward 0
+        if t < 32:
+            assert not finished and not truncations.any()
+            np.testing.assert_allclose(obs[:, 0], t / 32)
+    assert truncations.all() and not terminations.any()
+    assert [(i, int(ep["l"])) for i, ep in finished] == [(0, 32), (1, 32)]
+    assert float(finished[0][1]["r"]) == pytest.approx(-sum(0.1 * t for t in range(1, 33)), rel=1e-5)
+    np.testing.assert_array_equal(obs, [[0, 1], [0, 1]])  # already the next episode's first observation
+
+
+def test_no_stored_transition_comes_from_a_reset_step(tmp_path):
+    # Every step the trainer counts is a stored transition. With 32-step episodes, 4096 steps must hold
+    # exactly 128 whole episodes ending at steps 32, 64, ...; next-step autoreset would lose one step per
+    # episode to a reset (episodes ending at 32, 65, 98, ... and only 124 of them).
+    s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", **TOY)
+    episodes = read_csv(s["run_dir"], "episodes.csv")
+    assert [e["global_step"] for e in episodes] == [32.0 * (i + 1) for i in range(128)]
+    assert all(e["length"] == 32 for e in episodes)
+
+
+# -------------------------------------------------------------------- env wrappers
+class SpyEnv(toy_envs.ToyTargetEnv):
+    """Toy task with action bounds [0, 4] that remembers the raw action it got."""
+
+    def __init__(self):
+        super().__init__()
+        self.action_space = gym.spaces.Box(0.0, 4.0, (2,), np.float32)
+
+    def step(self, action):
+        self.last_action = np.array(action)
+        return super().step(action)
+
+
+class UnboundedEnv(toy_envs.ToyTargetEnv):
+    def __init__(self):
+        super().__init__()
+        self.action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+
+class OutlierEnv(toy_envs.ToyTargetEnv):
+    """Toy task whose 200th step (over episodes) returns a huge observation and reward."""
+
+    total = 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        self.total += 1
+        if self.total == 200:
+            obs, reward = obs + 1e6, 1e6
+        return obs, reward, terminated, truncated, info
+
+
+class CrashEnv(toy_envs.ToyTargetEnv):
+    """Raises the exception named in the env kwargs at the 300th step."""
+
+    def __init__(self, exc="KeyboardInterrupt"):
+        super().__init__()
+        self.exc, self.steps = exc, 0
+
+    def step(self, action):
+        self.steps += 1
+        if self.steps == 300:
+            raise {"KeyboardInterrupt": KeyboardInterrupt, "RuntimeError": RuntimeError}[self.exc]("test")
+        return super().step(action)
+
+
+for _id, _cls in [("TestSpy-v0", SpyEnv), ("TestUnbounded-v0", UnboundedEnv), ("TestCrash-v0", CrashEnv),
+                  ("TestCrashError-v0", CrashEnv), ("TestOutlier-v0", OutlierEnv)]:  # fmt: skip
+    if _id not in gym.registry:
+        gym.register(_id, entry_point=_cls, max_episode_steps=32,
+                     kwargs={"exc": "RuntimeError"} if _id == "TestCrashError-v0" else {})  # fmt: skip
+
+
+def test_actions_are_rescaled_to_the_unit_box_and_abar_counts_the_bounds():
+    env = pc.make_env("TestSpy-v0", 0.99)()
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    spy = env.unwrapped
+    env.reset(seed=0)
+    actions = [[1.0, -1.0], [0.0, 0.995], [-0.5, 0.98]] + [[0.0, 0.0]] * 29
+    for a in actions:
+        _, _, _, truncated, info = env.step(np.array(a, np.float32))
+        np.testing.assert_allclose(spy.last_action, 2.0 * np.array(a) + 2.0, rtol=1e-6)
+    assert truncated
+    assert info["episode"]["abar"] == pytest.approx(3 / 64)  # 1.0, -1.0 and 0.995, of 32 x 2 components
+
+
+def test_observations_and_rewards_are_normalised_and_clipped_at_10():
+    # One outlier among n samples has a z-score of at most sqrt(n - 1): past 101 samples it exceeds 10.
+    env = pc.make_env("TestOutlier-v0", 0.99)()
+    env.reset(seed=0)
+    for t in range(1, 201):
+        obs, reward, _, truncated, _ = env.step(np.zeros(1, np.float32))
+        if t < 200:
+            assert np.all(np.abs(obs) <= 10) and -10 <= reward < 0
+        if truncated:
+            env.reset()
+    np.testing.assert_array_equal(obs, [10.0, 10.0])  # the outlier, clipped
+    assert reward == 10.0
+
+
+# the outlier, clipped
+    assert reward == 10.0
+
+
+# ----------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(policy="nope"), "sa-tgaussian"),  # the message lists the heads
+        (dict(env="NoSuchEnv-v0"), "unknown environment 'NoSuchEnv-v0'"),
+        (dict(env="h1hand-walk-v0"), "humanoid_bench"),
+        (dict(env="CartPole-v1"), "Discrete action space"),
+        (dict(env="TestUnbounded-v0"), "unbounded"),
+        (dict(num_steps=100), "not divisible by --num-minibatches 32"),
+        (dict(total_timesteps=1000), "less than one batch"),
+        (dict(policy="beta", sigma_init=1.0), "sigma_init"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(tmp_path, kw, message):
+    if kw.get("env", "").startswith("h1hand") and importlib.util.find_spec("humanoid_bench"):
+        pytest.skip("humanoid_bench is installed")
+    with pytest.raises(pc.ConfigError, match=message):
+        pc.train(pc.Args(logdir=str(tmp_path), **{"env": "ToyTarget-v0", **kw}))
+    assert not os.listdir(tmp_path)  # nothing was started
+
+
+def test_env_from_a_missing_package_names_the_package(tmp_path, monkeypatch):
+    if importlib.util.find_spec("shimmy") is None:  # the real message, where shimmy is missing
+        with pytest.raises(pc.ConfigError, match="shimmy"):
+            pc.make_raw_env("dm_control/dog-walk-v0")
+    monkeypatch.setitem(pc.ENV_PROVIDERS, "fake/", (("no_such_module_here",), "pip install fake-suite"))
+    with pytest.raises(pc.ConfigError, match="'fake/walk-v0' needs a package .* pip install fake-suite"):
+        pc.make_raw_env("fake/walk-v0")
+
+
+def test_pusher_v4_on_mujoco_3_names_both_fixes():
+    import mujoco
+
+    if int(mujoco.__version__.split(".")[0]) < 3:
+        pytest.skip("mujoco < 3 runs Pusher-v4")
+    with pytest.raises(pc.ConfigError, match=r'pip install "mujoco<3".*Pusher-v5'):
+        pc.make_raw_env("Pusher-v4")
+
+
+def test_cli_flags_are_cleanrl_s():
+    a = pc.parse_args(["--total-timesteps", "1e6", "--no-anneal-lr", "--target-kl", "0.02",
+                       "--env", "Hopper-v4", "--policy", "sa-tgaussian", "--sigma-init", "1.0", "--k", "3",
+                       "--d-min", "0.1", "--ent-coef", "0.01", "--num-envs", "2", "--save-model",
+                       "--eval-episodes", "5"])  # fmt: skip
+    assert a == pc.Args(total_timesteps=1_000_000, anneal_lr=False, target_kl=0.02, env="Hopper-v4",
+                        policy="sa-tgaussian", sigma_init=1.0, k=3.0, d_min=0.1, ent_coef=0.01, num_envs=2,
+                        save_model=True, eval_episodes=5)  # fmt: skip
+    assert pc.parse_args([]) == pc.Args()
+    assert pc.Args().total_timesteps == 1_000_000 and pc.Args().sigma_init == 0.5
+
+
+def test_cli_prints_the_error_without_a_traceback(tmp_path):
+    p = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--policy", "nope", "--env", "ToyTarget-v0",
+         "--logdir", str(tmp_path)],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 1 and p.stderr.startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+
+
+# ---------------------------------------------------------------------------- runs
+def test_same_seed_same_run(tmp_path):
+    kw = dict(env="ToyTargetBound-v0", policy="sa-tgaussian", **{**TOY, "total_timesteps": 2048})
+    a, b, c = run(tmp_path, **kw), run(tmp_path, **kw), run(tmp_path, seed=2, **kw)
+    assert a["final_return"] == b["final_return"] and a["run_dir"] != b["run_dir"]
+
+    def no_sps(summary):
+        return [
+            {k: v for k, v in r.items() if k != "SPS"} for r in read_csv(summary["run_dir"], "updates.csv")
+        ]
+
+    assert no_sps(a) == no_sps(b)
+    assert read_csv(a["run_dir"], "episodes.csv") == read_csv(b["run_dir"], "episodes.csv")
+    assert c["final_return"] != a["final_return"]
+
+
+@pytest.mark.parametrize(
+    "env, exc", [("TestCrash-v0", KeyboardInterrupt), ("TestCrashError-v0", RuntimeError)]
+)
+def test_interrupted_run_still_writes_its_summary(tmp_path, env, exc):
+    with pytest.raises(exc), contextlib.redirect_stdout(io.StringIO()):
+        pc.train(pc.Args(logdir=str(tmp_path), env=env, exp_name="crash", **TOY))
+    with open(tmp_path / "crash" / "summary.json") as f:
+        s = json.load(f)
+    assert s["status"] == "interrupted" and s["global_step"] == 300 and s["episodes"] == 9
+    assert len(read_csv(tmp_path / "crash", "episodes.csv")) == 9  # rows written before the crash are kept
+
+
+def test_exp_name_is_the_run_directory_and_is_not_overwritten(tmp_path):
+    s = run(tmp_path, env="ToyTarget-v0", exp_name="mine", **{**TOY, "total_timesteps": 256})
+    assert s["run_dir"] == str(tmp_path / "mine")
+    with pytest.raises(pc.ConfigError, match="already holds a run"):
+        run(tmp_path, env="ToyTarget-v0", exp_name="mine", **{**TOY, "total_timesteps": 256})
+
+
+def test_save_model_and_deterministic_evaluation(tmp_path):
+    s = run(tmp_path, env="ToyTargetBound-v0", policy="gaussian", save_model=True, eval_episodes=3, **TOY)
+    ea = events(s["run_dir"])
+    assert [e.value for e in ea.Scalars("eval/episodic_return")] == pytest.approx([s["eval_return"]] * 3)
+    # Deterministic: the location is past the bound by now, so the clipped mean action is exactly +1.
+    assert s["eval_return"] > s["final_return"] and s["eval_abar"] == 1.0
+    agent = pc.Agent(2, HEADS["gaussian"](1))
+    agent.load_state_dict(torch.load(os.path.join(s["run_dir"], "agent.cleanrl_model")))
+    assert np.load(os.path.join(s["run_dir"], "obs_rms.npz"))["count"] > TOY["total_timesteps"]
+
+
+# ----------------------------------------------------------------------- optimizer
+def test_flat_adam_is_torch_adam_with_clip_grad_norm():
+    torch.manual_seed(0)
+    mine, ref = pc.Agent(5, HEADS["gaussian"](3)), pc.Agent(5, HEADS["gaussian"](3))
+    ref.load_state_dict(mine.state_dict())
+    opt = pc.FlatAdam(mine, lr=3e-4, eps=1e-5)
+    flat_ref = torch.nn.Parameter(torch.nn.utils.parameters_to_vector(ref.parameters()).detach())
+    ref_opt = torch.optim.Adam([flat_ref], lr=3e-4, eps=1e-5, foreach=False)
+    for i in range(30):
+        x = torch.randn(64, 5) * (1 + 10 * (i % 3 == 0))  # some steps clip, some do not
+        opt.lr = ref_opt.param_groups[0]["lr"] = 3e-4 * (1 - i / 30)
+        opt.zero_grad()
+        loss = mine.critic(x).pow(2).mean() + mine.head.log_prob(mine.actor(x), torch.zeros(64, 3)).mean()
+        loss.backward()
+        grads = torch.autograd.grad(
+            ref.critic(x).pow(2).mean() + ref.head.log_prob(ref.actor(x), torch.zeros(64, 3)).mean(),
+            list(ref.parameters()),
+        )
+        flat_ref.grad = torch.cat([g.reshape(-1) for g in grads])
+        assert torch.equal(opt.grad, flat_ref.grad)  # backward wrote into the flat buffer
+        opt.clip_grad_norm_(0.5)
+        torch.nn.utils.clip_grad_norm_([flat_ref], 0.5)
+        opt.step()
+        ref_opt.step()
+        torch.nn.utils.vector_to_parameters(flat_ref.detach(), ref.parameters())
+        assert torch.equal(opt.param, flat_ref.detach()), i
+    # The module's parameters are views of the flat buffer, so they moved with it.
+    assert torch.equal(torch.nn.utils.parameters_to_vector(mine.parameters()), opt.param)
+
+
+def test_one_sample_running_mean_std_is_gymnasium_s():
+    rng = np.random.default_rng(0)
+    for shape, dtype in [((17,), np.float32), ((), np.float64)]:
+        mine, ref = pc.OneSampleRunningMeanStd(shape=shape), gym.wrappers.utils.RunningMeanStd(shape=shape)
+        for _ in range(500):
+            x = (rng.normal(3.0, 5.0, (1,) + shape)).astype(dtype)
+            mine.update(x)
+            ref.update(x)
+        assert (
+            np.array_equal(mine.mean, ref.mean)
+            and np.array_equal(mine.var, ref.var)
+            and mine.count == ref.count
+        )
+        assert mine.mean.dtype == ref.mean.dtype and mine.var.dtype == ref.var.dtype
+        batch = rng.normal(size=(8,) + shape)  # a batch takes gymnasium's own path
+        mine.update(batch)
+        ref.update(batch)
+        assert np.array_equal(mine.mean, ref.mean) and np.array_equal(mine.var, ref.var)
+
+
+def test_numpy_actor_forward_is_the_torch_forward():
+    torch.manual_seed(0)
+    agent = pc.Agent(17, HEADS["gaussian"](6))
+    opt = pc.FlatAdam(agent, lr=0.1)
+    forward = agent.actor.numpy_forward()
+    x = np.random.default_rng(0).normal(size=(1, 17)).astype(np.float32) * 3
+    outputs = []
+    for _ in range(2):  # before and after an optimizer step: the numpy weights are views of the live ones
+        outputs.append(forward(x))
+        np.testing.assert_allclose(
+            outputs[-1], agent.actor(torch.from_numpy(x)).detach().numpy(), rtol=1e-5, atol=1e-6
+        )
+        assert outputs[-1].dtype == np.float32
+        opt.zero_grad()
+        agent.actor(torch.from_numpy(x)).sum().backward()
+        opt.step()
+    assert np.abs(outputs[1] - outputs[0]).min() > 1e-3
+
+
+def test_entropy_bonus_reaches_the_gradient(tmp_path):
+    # GEntmax is gaussian with ent_coef 0.01; a large coefficient must visibly hold the scale up.
+    kw = dict(env="ToyTarget-v0", policy="gaussian", **{**TOY, "total_timesteps": 2048})
+    plain, bonus = run(tmp_path, **kw), run(tmp_path, ent_coef=0.5, **kw)
+    scale = [read_csv(s["run_dir"], "updates.csv")[-1]["scale"] for s in (plain, bonus)]
+    assert scale[0] < 0.5 < scale[1], scale

@@ -1,0 +1,119 @@
+"""The methods of the paper's experiments, as names the sweep and the plots share.
+
+A method is a trainer head (`--policy`) plus the hyperparameters that make it that
+method: GEntmax is the gaussian head with ent_coef 0.01 (paper, "Impact of Boundary
+Action Bias"). The sweep turns a method slug into trainer flags; the plots turn a
+run's summary.json back into the same method, so both read this one table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5,
+# SA-TGaussian k = 2, d_min = 0.01, entropy coefficient 0 as in CleanRL.
+SIGMA_INIT = 0.5
+K = 2.0
+D_MIN = 0.01
+ENT_COEF = 0.0
+GENTMAX_ENT_COEF = 0.01
+
+
+@dataclass(frozen=True)
+class Method:
+    slug: str  # what --policies takes and run directories are named with
+    label: str  # what tables and figures print (the paper's spelling)
+    policy: str  # the trainer's --policy head
+    ent_coef: float = ENT_COEF
+
+
+METHODS: dict[str, Method] = {
+    m.slug: m
+    for m in [
+        Method("gaussian", "Gaussian", "gaussian"),
+        Method("capg", "CAPG", "capg"),
+        Method("beta", "Beta", "beta"),
+        Method("logit", "Logit", "logit"),
+        Method("tgaussian", "TGaussian", "tgaussian"),
+        Method("sa-tgaussian", "SA-TGaussian", "sa-tgaussian"),
+        Method("gentmax", "GEntmax", "gaussian", GENTMAX_ENT_COEF),
+        Method("gbounds", "GBounds", "gbounds"),
+    ]
+}
+LABELS = [m.label for m in METHODS.values()]  # the display order of every table and legend
+TABLE1_LABELS = LABELS[:6]
+
+# Only the scale-adjusted head reads k and d_min; for the others they are ignored,
+# so they must not split runs of one method into several groups.
+USES_K_DMIN = {"sa-tgaussian"}
+
+
+def method_of(summary: dict) -> Method:
+    """The method a run belongs to, from its summary.json (policy and ent_coef).
+
+    A gaussian run with a positive entropy coefficient is GEntmax; any other
+    ent_coef on another head keeps the head's method (variant_of tells them apart).
+    """
+    policy = summary["policy"]
+    if policy == "gaussian" and float(summary.get("ent_coef", 0.0)) > 0:
+        return METHODS["gentmax"]
+    for m in METHODS.values():
+        if m.policy == policy and m.ent_coef == ENT_COEF:
+            return m
+    raise KeyError(f"unknown policy {policy!r} in summary (known: {sorted(METHODS)})")
+
+
+def method_label(summary: dict) -> str:
+    """Gaussian, CAPG, Beta, Logit, TGaussian, SA-TGaussian, GEntmax or GBounds."""
+    return method_of(summary).label
+
+
+@dataclass(frozen=True, order=True)
+class Variant:
+    """Everything that makes two runs comparable seeds of one experiment cell."""
+
+    label: str
+    sigma_init: float
+    ent_coef: float
+    k: float | None  # None where the head ignores it
+    d_min: float | None
+
+
+def variant_of(summary: dict) -> Variant:
+    m = method_of(summary)
+    uses = m.policy in USES_K_DMIN
+    return Variant(
+        label=m.label,
+        sigma_init=float(summary["sigma_init"]),
+        ent_coef=float(summary.get("ent_coef", 0.0)),
+        k=float(summary["k"]) if uses else None,
+        d_min=float(summary["d_min"]) if uses else None,
+    )
+
+
+def _num(x: float) -> str:
+    return f"{x:g}"
+
+
+def variant_name(
+    slug: str, sigma_init: float, k: float, d_min: float, total_timesteps: int, default_timesteps: int
+) -> str:
+    """Run-directory name part for a method and its settings: the slug plus only the
+    settings that differ from the paper's defaults (e.g. `sa-tgaussian_dmin0.1`).
+
+    Naming by value means one configuration has one directory whichever preset asks
+    for it, so presets sharing a logdir share runs (ablation-k's k=2 is table1's
+    SA-TGaussian) and resume finds them.
+    """
+    m = METHODS[slug]
+    parts = [slug]
+    if sigma_init != SIGMA_INIT:
+        parts.append(f"sig{_num(sigma_init)}")
+    if m.policy in USES_K_DMIN:
+        if k != K:
+            parts.append(f"k{_num(k)}")
+        if d_min != D_MIN:
+            parts.append(f"dmin{_num(d_min)}")
+    if total_timesteps != default_timesteps:
+        parts.append(f"T{total_timesteps}")
+    return "_".join(parts)
