@@ -147,7 +147,7 @@ ABAR_THRESHOLD = 0.99
 
 # Env-id prefixes whose environments another package registers on import: (modules, how to install).
 ENV_PROVIDERS = {
-    "dm_control/": (("shimmy", "dm_control"), 'pip install "shimmy[dm-control]" (shimmy + dm-control)'),
+    "dm_control/": (("shimmy", "dm_control"), 'pip install -e ".[dmc]" (dm-control and shimmy)'),
     "h1hand-": (
         ("humanoid_bench",),
         "install humanoid_bench from its repository (carlosferrazza/humanoid-bench)",

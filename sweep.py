@@ -83,7 +83,7 @@ def highdim_tasks(log=note) -> list[str]:
     tasks = ["dm_control/dog-walk-v0", "dm_control/dog-run-v0"]
     if not (installed("shimmy") and installed("dm_control")):
         log(
-            "warning: the dm_control/ tasks need `pip install shimmy[dm-control]`;"
+            "warning: the dm_control/ tasks need `pip install -e '.[dmc]'` (dm-control and shimmy);"
             " their runs will fail until then"
         )
     if installed("humanoid_bench"):
