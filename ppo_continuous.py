@@ -15,6 +15,11 @@ where the tests compare it bit for bit): one torch thread; the per-step path is 
 old log-probs come from one batched pass after it; GAE in numpy; a same-step vector env without
 SyncVectorEnv's per-step overhead; a one-sample path for the normalisation statistics; parameters and
 gradients in one flat buffer each, so zeroing, clipping and Adam are a few ops on one tensor.
+
+More envs per run: `--num-envs N` steps N copies of the task in this process (`--env-backend gym`, the
+default) or in envpool's C++ threads (`--env-backend envpool`, MuJoCo tasks, `pip install -e ".[envpool]"`).
+Either way every env has its own normalisation statistics, as in CleanRL, and resets in the step that
+ends its episode.
 """
 
 import argparse
@@ -25,6 +30,7 @@ import inspect
 import json
 import os
 import random
+import re
 import sys
 import time
 import typing
@@ -75,6 +81,8 @@ class Args:
     """the learning rate of the optimizer"""
     num_envs: int = 1
     """the number of parallel game environments"""
+    env_backend: str = "gym"
+    """how the envs are stepped: gym (in this process, one after another) or envpool (C++ threads)"""
     num_steps: int = 2048
     """the number of steps to run in each environment per policy rollout"""
     anneal_lr: bool = True
@@ -180,23 +188,31 @@ class RecordBoundaryRate(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def one_sample_update(mean, var, count, x):
+    """gymnasium's running mean/variance update (update_mean_var_count_from_moments) for one sample x.
+
+    For one sample the batch mean is the sample and the batch variance 0, so the parallel update reduces
+    to the few ops below, with the same results bit for bit (tests/test_train.py checks it). The ops
+    broadcast, so the same lines update per-env statistics, one row per env, from one sample per env.
+    """
+    delta = x - mean
+    tot_count = count + 1
+    mean = mean + delta / tot_count
+    var = (var * count + np.square(delta) * count / tot_count) / tot_count
+    return mean, var, tot_count
+
+
 class OneSampleRunningMeanStd(gym.wrappers.utils.RunningMeanStd):
     """gymnasium's RunningMeanStd with a short path for the single sample an env step gives it.
 
-    For one sample the batch mean is the sample and the batch variance 0, so the parallel update
-    (update_mean_var_count_from_moments) reduces to the few ops below, with the same results bit for bit
-    (tests/test_train.py checks it). np.mean and np.var of one row cost ~20 us a call on this CPU, and
-    NormalizeObservation and NormalizeReward each call update() every step.
+    np.mean and np.var of one row cost ~20 us a call on this CPU, and NormalizeObservation and
+    NormalizeReward each call update() every step.
     """
 
     def update(self, x):
         if len(x) != 1:
             return super().update(x)
-        delta = x[0] - self.mean
-        tot_count = self.count + 1
-        self.mean = self.mean + delta / tot_count
-        self.var = (self.var * self.count + np.square(delta) * self.count / tot_count) / tot_count
-        self.count = tot_count
+        self.mean, self.var, self.count = one_sample_update(self.mean, self.var, self.count, x[0])
 
 
 def make_raw_env(env_id: str) -> gym.Env:
@@ -229,19 +245,24 @@ def make_raw_env(env_id: str) -> gym.Env:
             f"{sys.version_info.major}.{sys.version_info.minor}), or train on {newer} instead; "
             f"this trainer does not swap tasks silently."
         ) from e
-    space = env.action_space
-    if not isinstance(space, gym.spaces.Box):
+    try:
+        check_action_space(env_id, env.action_space)
+    except ConfigError:
         env.close()
+        raise
+    return env
+
+
+def check_action_space(env_id: str, space: gym.Space) -> None:
+    if not isinstance(space, gym.spaces.Box):
         raise ConfigError(
             f"{env_id} has a {type(space).__name__} action space: this trainer needs a continuous Box space"
         )
     if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-        env.close()
         raise ConfigError(
             f"{env_id}'s action space {space} is unbounded: "
             "the heads need finite bounds to rescale to [-1, 1]"
         )
-    return env
 
 
 def make_env(env_id: str, gamma: float):
@@ -279,8 +300,8 @@ class SameStepVectorEnv:
     ignores the action and returns reward 0 and the reset observation, so a loop written for the old API
     stores one junk transition per episode. Here every step is a real transition: the step that ends an
     episode returns the next episode's first observation and the finished episode's statistics. Not
-    SyncVectorEnv itself, because its per-step info merging and copying cost ~45 us a step on this CPU,
-    about 15% of a whole training step.
+    SyncVectorEnv itself, because its per-step info merging makes the wrapped env's step 25% slower at
+    one env (~35 us a step here) and 12% at 8 envs (benchmarks/bench_vec.py).
     """
 
     def __init__(self, env_fns):
@@ -313,13 +334,145 @@ class SameStepVectorEnv:
             self._obs[i] = obs
         return self._obs, rewards, terminations, truncations, finished
 
+    def obs_rms(self, i: int) -> gym.wrappers.utils.RunningMeanStd:
+        """Env i's observation statistics (each env has its own, as in CleanRL)."""
+        return find_wrapper(self.envs[i], gym.wrappers.NormalizeObservation).obs_rms
+
     def close(self):
         for env in self.envs:
             env.close()
 
 
-def make_envs(env_id: str, num_envs: int, gamma: float) -> SameStepVectorEnv:
-    return SameStepVectorEnv([make_env(env_id, gamma) for _ in range(num_envs)])
+ENVPOOL_FIX = 'pip install -e ".[envpool]", or use --env-backend gym'
+# The version this backend is tested with: its gymnasium 1.x API, and the reset of some env ids in sync mode.
+ENVPOOL_MIN_VERSION = (1, 2)
+
+
+def import_envpool():
+    """The envpool module, or a ConfigError that names the fix (it is an optional extra)."""
+    try:
+        import envpool
+    except Exception as e:  # not installed, or built against another numpy or gymnasium (fails on import)
+        raise ConfigError(f"--env-backend envpool needs the envpool package, which does not import ({e}): "
+                          f"{ENVPOOL_FIX}") from e  # fmt: skip
+    version = getattr(envpool, "__version__", "0")
+    if tuple(int(part) for part in re.findall(r"\d+", version)[:2]) < ENVPOOL_MIN_VERSION:
+        raise ConfigError(
+            f"envpool {version} is installed; --env-backend envpool needs envpool >= "
+            f"{'.'.join(map(str, ENVPOOL_MIN_VERSION))}: {ENVPOOL_FIX}"
+        )
+    return envpool
+
+
+class EnvPoolVectorEnv:
+    """num_envs copies of a task stepped by envpool in C++ threads, seen by the loop as SameStepVectorEnv.
+
+    make_env's wrappers, done here in numpy over all envs at once: actions rescaled from [-1, 1] (the same
+    gymnasium function as RescaleAction), episode return, length and aBAR, observations and rewards
+    normalised (gymnasium's arithmetic, one_sample_update, in float64 as gymnasium's is for MuJoCo's
+    float64 observations) and clipped at 10. The statistics are per env, one row each, as each of
+    SameStepVectorEnv's envs has its own wrappers (CleanRL's semantics); tests/test_train.py checks this
+    class against SameStepVectorEnv on the same envs. envpool itself resets an env on the step after its
+    episode ends, which would store a junk transition; here the step that ends an episode resets that env
+    at once (envpool's reset of those env ids), as SameStepVectorEnv does.
+    """
+
+    def __init__(self, env_id: str, num_envs: int, gamma: float):
+        self.envpool = import_envpool()
+        if env_id not in self.envpool.list_all_envs():
+            raise ConfigError(f"envpool has no task {env_id!r} (its MuJoCo tasks are the gymnasium ids, e.g. "
+                              "HalfCheetah-v4): use --env-backend gym")  # fmt: skip
+        spec = self.envpool.make_spec(env_id)
+        check_action_space(env_id, spec.gymnasium_action_space)
+        # The bounds are read from the task, as make_env does, and the head's [-1, 1] mapped onto them
+        # (bounds in the space's dtype, so gymnasium does not warn of a cast).
+        space = spec.gymnasium_action_space
+        one = space.dtype.type(1)
+        _, _, self._to_env = gym.wrappers.utils.rescale_box(space, -one, one)
+        self.env_id, self.num_envs, self.gamma = env_id, num_envs, gamma
+        self.pool = None  # envpool seeds its envs when it makes them: made in reset(seed)
+        obs_shape = (int(np.prod(spec.gymnasium_observation_space.shape)),)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, obs_shape, np.float32)
+        self.single_action_space = gym.spaces.Box(np.float32(-1), np.float32(1), space.shape, np.float32)
+        # RunningMeanStd's initial statistics (count 1e-4), one row per env.
+        self.obs_mean = np.zeros((num_envs,) + obs_shape)
+        self.obs_var = np.ones((num_envs,) + obs_shape)
+        self.obs_count = np.full((num_envs, 1), 1e-4)
+        self.ret_mean, self.ret_var = np.zeros(num_envs), np.ones(num_envs)
+        self.ret_count = np.full(num_envs, 1e-4)
+        self.discounted_reward = np.zeros(num_envs)
+        self.episode_return = np.zeros(num_envs)
+        self.episode_length = np.zeros(num_envs, int)
+        self.episode_at_bound = np.zeros(num_envs, int)
+
+    def _normalize_obs(self, obs: np.ndarray, ids) -> np.ndarray:
+        """NormalizeObservation (epsilon 1e-8) and the clip at 10, for the envs ids (a slice or indices)."""
+        obs = obs.reshape(len(obs), -1)  # as FlattenObservation
+        mean, var, count = one_sample_update(self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids], obs)
+        self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids] = mean, var, count
+        return np.float32((obs - mean) / np.sqrt(var + 1e-8)).clip(-10, 10)
+
+    def _reset_episodes(self, ids) -> None:
+        self.episode_return[ids] = 0.0
+        self.episode_length[ids] = 0
+        self.episode_at_bound[ids] = 0
+
+    def reset(self, seed: int) -> np.ndarray:
+        """Env i is seeded with seed + i, as envpool (and SyncVectorEnv) do."""
+        if self.pool is not None:
+            self.pool.close()
+        self.pool = self.envpool.make(self.env_id, env_type="gymnasium", num_envs=self.num_envs, seed=seed)
+        obs, _ = self.pool.reset()
+        self._reset_episodes(slice(None))
+        return self._normalize_obs(obs, slice(None))
+
+    def step(self, actions: np.ndarray):
+        """As SameStepVectorEnv.step."""
+        obs, reward, terminations, truncations, _ = self.pool.step(self._to_env(actions))
+        reward = reward.astype(np.float64)
+        # RecordEpisodeStatistics (the raw reward) and RecordBoundaryRate (the [-1, 1] action).
+        self.episode_return += reward
+        self.episode_length += 1
+        self.episode_at_bound += np.count_nonzero(at_bound(actions), axis=1)
+        ended = np.flatnonzero(terminations | truncations)
+        finished = [
+            (i, {"r": self.episode_return[i], "l": self.episode_length[i],
+                 "abar": self.episode_at_bound[i] / (self.episode_length[i] * actions[i].size)})
+            for i in ended
+        ]  # fmt: skip
+        obs = self._normalize_obs(obs, slice(None))
+        # NormalizeReward: the reward over the running std of a discounted return that only termination ends.
+        self.discounted_reward = self.discounted_reward * self.gamma * (1 - terminations) + reward
+        self.ret_mean, self.ret_var, self.ret_count = one_sample_update(
+            self.ret_mean, self.ret_var, self.ret_count, self.discounted_reward
+        )
+        reward = (reward / np.sqrt(self.ret_var + 1e-8)).clip(-10.0, 10.0).astype(np.float32)
+        if len(ended):
+            # The final observation is dropped, as SameStepVectorEnv drops it.
+            reset_obs, _ = self.pool.reset(ended.astype(np.int32))
+            self._reset_episodes(ended)
+            obs[ended] = self._normalize_obs(reset_obs, ended)
+        return obs, reward, terminations, truncations, finished
+
+    def obs_rms(self, i: int) -> gym.wrappers.utils.RunningMeanStd:
+        """Env i's observation statistics, as the RunningMeanStd that SameStepVectorEnv.obs_rms returns."""
+        rms = gym.wrappers.utils.RunningMeanStd(shape=self.single_observation_space.shape)
+        rms.mean, rms.var = self.obs_mean[i].copy(), self.obs_var[i].copy()
+        rms.count = float(self.obs_count[i, 0])
+        return rms
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.close()
+
+
+def make_envs(env_id: str, num_envs: int, gamma: float, backend: str = "gym"):
+    """The vector env of --env-backend."""
+    if backend == "gym":
+        return SameStepVectorEnv([make_env(env_id, gamma) for _ in range(num_envs)])
+    if backend == "envpool":
+        return EnvPoolVectorEnv(env_id, num_envs, gamma)
+    raise ConfigError(f"unknown --env-backend {backend!r}: choose gym or envpool")
 
 
 def find_wrapper(env: gym.Env, cls: type) -> gym.Env:
@@ -454,12 +607,12 @@ def run_dir_for(args: Args) -> str:
     return run_dir
 
 
-def evaluate(args: Args, agent: Agent, train_env: gym.Env) -> tuple:
-    """Deterministic episodes (the head's deterministic action) with the training run's observation
-    statistics, frozen. Returns (returns, aBARs) of the episodes."""
+def evaluate(args: Args, agent: Agent, obs_rms: gym.wrappers.utils.RunningMeanStd) -> tuple:
+    """Deterministic episodes (the head's deterministic action) with a training env's observation
+    statistics, frozen, in gymnasium's env (for either backend). Returns (returns, aBARs) of the episodes."""
     env = make_env(args.env, args.gamma)()
     norm = find_wrapper(env, gym.wrappers.NormalizeObservation)
-    norm.obs_rms = find_wrapper(train_env, gym.wrappers.NormalizeObservation).obs_rms
+    norm.obs_rms = obs_rms
     norm.update_running_mean = False
     find_wrapper(env, gym.wrappers.NormalizeReward).update_running_mean = False
     returns, abars = [], []
@@ -505,7 +658,7 @@ def train(args: Args) -> dict:
     # Argument validation of torch.distributions costs several ops per call; the heads are tested with it on.
     torch.distributions.Distribution.set_default_validate_args(False)
 
-    envs = make_envs(args.env, args.num_envs, args.gamma)
+    envs = make_envs(args.env, args.num_envs, args.gamma, args.env_backend)
     obs_shape = envs.single_observation_space.shape
     act_dim = int(np.prod(envs.single_action_space.shape))
     try:
@@ -743,11 +896,11 @@ def train(args: Args) -> dict:
         if args.save_model:
             model_path = os.path.join(run_dir, "agent.cleanrl_model")
             torch.save(agent.state_dict(), model_path)
-            rms = find_wrapper(envs.envs[0], gym.wrappers.NormalizeObservation).obs_rms
+            rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as evaluate() uses
             np.savez(os.path.join(run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
             print(f"model saved to {model_path}")
         if args.eval_episodes > 0:
-            eval_returns, eval_abars = evaluate(args, agent, envs.envs[0])
+            eval_returns, eval_abars = evaluate(args, agent, envs.obs_rms(0))
             for idx, episodic_return in enumerate(eval_returns):
                 writer.add_scalar("eval/episodic_return", episodic_return, idx)
             extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))

@@ -3,10 +3,13 @@
     bash run_sweep.sh table1 -j 2              # the paper's Table 1, sigma_init 0.5
     bash run_sweep.sh ablation-k --dry-run     # list the runs and their count
     bash run_sweep.sh table1 --envs Hopper-v4 --seeds 1-3 -- --num-steps 128
+    bash run_sweep.sh table1 --backend ray --address HEAD:6379 --logdir /shared/runs
 
 Each run is one trainer process in its own directory LOGDIR/<env>__<variant>__s<seed>,
 named only by its settings, so rerunning a sweep skips what is complete and redoes
-what was interrupted or failed. Arguments after `--` go to every trainer call.
+what was interrupted or failed. Arguments after `--` go to every trainer call. The runs
+go to child processes here (the local backend) or to Ray tasks on a cluster (--backend
+ray, `pip install -e ".[ray]"`), which run each the same way on the node Ray picks.
 """
 
 from __future__ import annotations
@@ -212,8 +215,9 @@ class Result:
 class LocalBackend:
     """Runs one spec as a child process on this machine.
 
-    A backend is just `run(spec) -> Result` plus `interrupt()`; a cluster backend
-    (e.g. ray) can replace this class without touching the grid or the resume logic.
+    A backend is `run(spec) -> Result` (called from worker threads), `interrupt()` (stop
+    the runs, each with a grace time to write its summary), `kill()` (stop them now) and
+    `close()`; RayBackend is the other one. The grid and the resume logic are run_all's.
     """
 
     def __init__(self, trainer: list[str], logdir: Path, extra_args: list[str]):
@@ -265,9 +269,6 @@ class LocalBackend:
         with self._lock:
             self.stopping.set()
             procs = list(self._procs.values())
-        if threading.current_thread() is threading.main_thread():
-            # A second Ctrl-C skips the grace time instead of orphaning the runs.
-            signal.signal(signal.SIGINT, lambda *_: [_signal_group(p, signal.SIGKILL) for p in procs])
         for p in procs:
             _signal_group(p, signal.SIGINT)
         deadline = time.time() + GRACE_SECONDS
@@ -277,6 +278,15 @@ class LocalBackend:
             except subprocess.TimeoutExpired:
                 _signal_group(p, signal.SIGKILL)
 
+    def kill(self) -> None:
+        with self._lock:
+            procs = list(self._procs.values())
+        for p in procs:
+            _signal_group(p, signal.SIGKILL)
+
+    def close(self) -> None:
+        pass
+
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
     try:
@@ -285,7 +295,100 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def run_all(specs: list[RunSpec], backend: LocalBackend, workers: int, log=print) -> list[Result]:
+def run_on_node(trainer: list[str], logdir: Path, extra_args: list[str], spec: RunSpec) -> Result:
+    """A Ray task's body: one run through a LocalBackend on the node that got the task.
+
+    Ray's cancel (the sweep's Ctrl-C) raises KeyboardInterrupt in the task only between
+    Python bytecodes, never inside a blocking wait for the trainer, so the run waits in a
+    thread while this one polls; the interrupt then stops the trainer as a local sweep does.
+    """
+    backend = LocalBackend(trainer, logdir, extra_args)
+
+    def run():
+        # Ray's workers block SIGINT, and a child inherits the signal mask of the thread that
+        # starts it: unblocked, the trainer gets the SIGINT that makes it write its summary.
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        return backend.run(spec)
+
+    pool = cf.ThreadPoolExecutor(max_workers=1)
+    future = pool.submit(run)
+    try:
+        while cf.wait([future], timeout=0.5).not_done:
+            pass
+    except KeyboardInterrupt:
+        backend.interrupt()
+    pool.shutdown(wait=True)
+    return future.result()
+
+
+class RayBackend:
+    """Runs each spec as a Ray task of one CPU, on an existing cluster (`address`) or on a
+    local Ray instance of `num_cpus` CPUs that it starts (and stops in close()).
+
+    The task runs the spec as LocalBackend does (run_on_node), so logs, run directories and
+    results are the same; every node needs this repo and its Python environment at the same
+    paths as here, and --logdir on a filesystem that all nodes and this machine share (the
+    nodes write the runs, this process reads them to resume and to report).
+    """
+
+    def __init__(self, trainer: list[str], logdir: Path, extra_args: list[str], address=None, num_cpus=None):
+        try:
+            import ray  # only here: the local backend needs no Ray
+        except ImportError as e:
+            raise SystemExit(f'--backend ray needs ray ({e}): pip install -e ".[ray]"') from e
+        self.ray = ray
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False)
+        # No retries: a run that fails is reported (and redone by the next sweep), as locally.
+        self._task = ray.remote(num_cpus=1, max_retries=0)(run_on_node)
+        self.trainer, self.logdir, self.extra_args = trainer, logdir, extra_args
+        self.stopping = threading.Event()
+        self._refs: set = set()  # tasks submitted and not yet returned
+        self._lock = threading.Lock()
+
+    def cpus(self) -> int:
+        return int(self.ray.cluster_resources().get("CPU", 1))
+
+    def run(self, spec: RunSpec) -> Result:
+        log = log_path(self.logdir, spec)
+        with self._lock:  # so that interrupt() cancels every task submitted before it
+            if self.stopping.is_set():
+                return Result(spec, "interrupted", log, detail="not started")
+            ref = self._task.remote(self.trainer, self.logdir, self.extra_args, spec)
+            self._refs.add(ref)
+        t0 = time.time()
+        try:
+            return self.ray.get(ref)
+        except self.ray.exceptions.TaskCancelledError:  # cancelled before a node started it
+            return Result(spec, "interrupted", log, detail="not started")
+        except self.ray.exceptions.RayError as e:  # the task itself failed: a worker or node died
+            return Result(spec, "failed", log, time.time() - t0, f"ray task failed: {type(e).__name__}")
+        finally:
+            with self._lock:
+                self._refs.discard(ref)
+
+    def interrupt(self) -> None:
+        """Cancel every task: a queued one never starts, a running one stops its trainer
+        (SIGINT, then SIGKILL after the grace time) and returns its result."""
+        with self._lock:
+            self.stopping.set()
+            refs = list(self._refs)
+        for ref in refs:
+            self.ray.cancel(ref)
+
+    def kill(self) -> None:
+        """Nothing more to do from here: each node SIGKILLs its trainers when the grace time
+        is up, and killing the Ray workers now would leave the trainers running."""
+
+    def close(self) -> None:
+        self.ray.shutdown()  # stops the instance it started; only disconnects from a cluster
+
+
+def run_all(specs: list[RunSpec], backend, workers: int, log=print) -> list[Result]:
+    """The specs not yet complete, on `workers` threads that each hand one run at a time to
+    the backend; a KeyboardInterrupt stops them all."""
     results: list[Result] = []
     todo = []
     for spec in specs:
@@ -310,6 +413,8 @@ def run_all(specs: list[RunSpec], backend: LocalBackend, workers: int, log=print
                 log(line.rstrip())
     except KeyboardInterrupt:
         log("\ninterrupted: stopping running trainers ...")
+        # A second Ctrl-C skips the grace time instead of orphaning the runs.
+        signal.signal(signal.SIGINT, lambda *_: backend.kill())
         backend.interrupt()
         for fut in pending:
             fut.cancel()
@@ -376,7 +481,13 @@ def build_parser() -> argparse.ArgumentParser:
         "Arguments after `--` are passed to every trainer call.",
     )
     p.add_argument("preset", choices=sorted(PRESETS))
-    p.add_argument("-j", "--jobs", type=int, default=default_workers(), help="parallel runs (default: cores)")
+    p.add_argument(
+        "-j",
+        "--jobs",
+        type=int,
+        help="parallel runs (default: the cores here; with --backend ray, the cluster's CPUs; "
+        "the local Ray instance that --backend ray starts without --address gets -j CPUs)",
+    )
     p.add_argument("--envs", help="comma-separated env ids instead of the preset's")
     p.add_argument(
         "--policies", help=f"comma-separated methods instead of the preset's; from {', '.join(METHODS)}"
@@ -387,6 +498,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--logdir", type=Path, default=ROOT / "runs", help="default: runs/ in the repo, shared by all presets"
     )
     p.add_argument("--dry-run", action="store_true", help="print the runs and their count, run nothing")
+    p.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local: child processes here (default); ray: one Ray task of one CPU per run",
+    )
+    p.add_argument(
+        "--address",
+        help="with --backend ray: the cluster to submit to (as for ray.init, e.g. HEAD:6379); "
+        "without it, a local Ray instance is started for the sweep",
+    )
     p.add_argument(
         "--trainer",
         default=os.environ.get(TRAINER_ENV_VAR),
@@ -432,13 +554,28 @@ def main(argv: list[str] | None = None) -> int:
             print(("[complete] " if done else "") + shlex.join(trainer + s.trainer_args(logdir) + extra))
         print(f"{len(specs)} runs ({complete} complete, {len(specs) - complete} to run)")
         return 0
-    # Also for SIGINT: a sweep started with `&` from a script inherits SIGINT ignored, and
-    # so would its trainers, which then could not write their "interrupted" summaries.
+    if args.address and args.backend != "ray":
+        raise SystemExit("--address is for --backend ray")
+    if args.backend == "ray":
+        backend = RayBackend(trainer, logdir, extra, args.address, num_cpus=args.jobs or default_workers())
+        jobs = args.jobs or backend.cpus()
+    else:
+        backend, jobs = LocalBackend(trainer, logdir, extra), args.jobs or default_workers()
+    # After ray.init, which installs handlers of its own. Also for SIGINT: a sweep started
+    # with `&` from a script inherits SIGINT ignored, and so would its trainers, which then
+    # could not write their "interrupted" summaries.
     signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    results = run_all(specs, LocalBackend(trainer, logdir, extra), max(1, args.jobs))
+    try:
+        results = run_all(specs, backend, max(1, jobs))
+    finally:
+        backend.close()
     return report(results)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run as the importable module `sweep`, not as __main__, so that Ray sends a node the
+    # runs and their task by reference to this module, which the node imports.
+    import sweep
+
+    sys.exit(sweep.main())

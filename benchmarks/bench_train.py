@@ -76,8 +76,8 @@ def main():
     made = []
     real_make_envs = pc.make_envs
 
-    def timed_make_envs(*a):
-        made.append(TimedEnvs(real_make_envs(*a)))
+    def timed_make_envs(*a, **kw):
+        made.append(TimedEnvs(real_make_envs(*a, **kw)))
         return made[-1]
 
     pc.make_envs = timed_make_envs

@@ -174,11 +174,18 @@ def iqm_ci(samples, reps: int = 10_000, seed: int = 0, level: float = 0.95) -> t
     if all(s.size < 2 for s in samples) or np.ptp(np.concatenate(samples)) == 0:
         return point, point, point  # nothing to resample: the CI collapses to the point
 
+    # A task with a single run resamples to itself, and scipy refuses one-observation samples:
+    # such strata enter every replicate unchanged (a run set with missing seeds still gets a CI).
+    fixed = np.concatenate([s for s in samples if s.size == 1] or [np.empty(0)])
+    varying = tuple(s for s in samples if s.size > 1)
+
     def statistic(*xs, axis=-1):
-        return iqm(np.concatenate(xs, axis=axis), axis=axis)
+        xs = np.concatenate(xs, axis=axis)
+        const = np.broadcast_to(fixed, xs.shape[:-1] + fixed.shape)
+        return iqm(np.concatenate([xs, const], axis=-1), axis=axis)
 
     res = stats.bootstrap(
-        tuple(samples),
+        varying,
         statistic,
         n_resamples=reps,
         confidence_level=level,

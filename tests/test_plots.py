@@ -220,3 +220,15 @@ def test_seed_curves_mean_and_se():
     np.testing.assert_allclose(mean, 2.0)
     np.testing.assert_allclose(se, 1.0)  # std(ddof=1) sqrt(2) / sqrt(2)
     assert x[0] > 0 and x[-1] < 100
+
+
+def test_iqm_ci_with_a_single_run_task():
+    """A task with one run (missing seeds) enters every replicate unchanged instead of failing."""
+    import numpy as np
+
+    from plots.data import iqm_ci
+
+    point, lo, hi = iqm_ci([np.array([1.0, 2.0, 3.0]), np.array([5.0]), np.array([2.0, 8.0])], reps=500)
+    assert lo <= point <= hi and lo < hi
+    # the single-run stratum is constant: with it alone varying nothing, the CI collapses
+    assert iqm_ci([np.array([4.0]), np.array([7.0])], reps=500) == (5.5, 5.5, 5.5)

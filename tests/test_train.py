@@ -15,6 +15,7 @@ import math
 import os
 import subprocess
 import sys
+import types
 
 import gymnasium as gym
 import numpy as np
@@ -146,13 +147,18 @@ def test_same_step_autoreset_returns_the_next_episodes_first_observation():
     np.testing.assert_array_equal(obs, [[0, 1], [0, 1]])  # already the next episode's first observation
 
 
-def test_no_stored_transition_comes_from_a_reset_step(tmp_path):
+@pytest.mark.parametrize("backend, num_envs", [("gym", 1), ("gym", 4), ("envpool", 4)])
+def test_no_stored_transition_comes_from_a_reset_step(tmp_path, monkeypatch, backend, num_envs):
     # Every step the trainer counts is a stored transition. With 32-step episodes, 4096 steps must hold
-    # exactly 128 whole episodes ending at steps 32, 64, ...; next-step autoreset would lose one step per
-    # episode to a reset (episodes ending at 32, 65, 98, ... and only 124 of them).
-    s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", **TOY)
+    # exactly 128 whole episodes, num_envs of them ending every 32 steps of each env (global steps 32, 64,
+    # ... at num_envs 1); next-step autoreset would lose one step per episode to a reset (episodes ending
+    # at 32, 65, 98, ... and only 124 of them). envpool: the fake below, envpool's API over gymnasium envs,
+    # which refuses to step an env whose episode has ended (envpool would then do its next-step reset).
+    if backend == "envpool":
+        monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+    s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", num_envs=num_envs, env_backend=backend, **TOY)
     episodes = read_csv(s["run_dir"], "episodes.csv")
-    assert [e["global_step"] for e in episodes] == [32.0 * (i + 1) for i in range(128)]
+    assert [e["global_step"] for e in episodes] == [32.0 * num_envs * (i // num_envs + 1) for i in range(128)]
     assert all(e["length"] == 32 for e in episodes)
 
 
@@ -236,10 +242,6 @@ def test_observations_and_rewards_are_normalised_and_clipped_at_10():
     assert reward == 10.0
 
 
-# the outlier, clipped
-    assert reward == 10.0
-
-
 # ----------------------------------------------------------------------- bad input
 @pytest.mark.parametrize(
     "kw, message",
@@ -252,6 +254,7 @@ def test_observations_and_rewards_are_normalised_and_clipped_at_10():
         (dict(num_steps=100), "not divisible by --num-minibatches 32"),
         (dict(total_timesteps=1000), "less than one batch"),
         (dict(policy="beta", sigma_init=1.0), "sigma_init"),
+        (dict(env_backend="nope"), "unknown --env-backend 'nope': choose gym or envpool"),
     ],
 )
 def test_bad_input_gets_a_clear_error(tmp_path, kw, message):
@@ -299,6 +302,150 @@ def test_cli_prints_the_error_without_a_traceback(tmp_path):
         capture_output=True, text=True, cwd=tmp_path, timeout=120,
     )  # fmt: skip
     assert p.returncode == 1 and p.stderr.startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+
+
+# ------------------------------------------------------------------ vector env backends
+class FakePool:
+    """envpool's pool API over gymnasium envs (gym.make: the raw task and its time limit)."""
+
+    def __init__(self, env_id, num_envs, seed):
+        self.envs = [gym.make(env_id) for _ in range(num_envs)]
+        self.seed, self.ended = seed, np.zeros(num_envs, bool)
+
+    def reset(self, env_id=None):
+        if env_id is None:  # every env; envpool seeds env i with seed + i when it makes the pool
+            obs = [env.reset(seed=self.seed + i)[0] for i, env in enumerate(self.envs)]
+            env_id = slice(None)
+        else:
+            obs = [self.envs[i].reset()[0] for i in env_id]
+        self.ended[env_id] = False
+        return np.stack(obs), {}
+
+    def step(self, actions):
+        # envpool would reset an ended env here and ignore its action (next-step autoreset).
+        assert not self.ended.any(), "stepped an env whose episode has ended"
+        obs, rewards, terminated, truncated, _ = zip(*[env.step(a) for env, a in zip(self.envs, actions)])
+        terminated, truncated = np.array(terminated), np.array(truncated)
+        self.ended = terminated | truncated
+        return np.stack(obs), np.array(rewards, np.float64), terminated, truncated, {}
+
+    def close(self):
+        for env in self.envs:
+            env.close()
+
+
+class FakeEnvPool:
+    """The envpool module as EnvPoolVectorEnv uses it, over any gymnasium id."""
+
+    __version__ = "1.2.5"
+
+    def list_all_envs(self):
+        return list(gym.registry)
+
+    def make_spec(self, env_id):
+        env = gym.make(env_id)
+        env.close()
+        return types.SimpleNamespace(
+            gymnasium_action_space=env.action_space, gymnasium_observation_space=env.observation_space
+        )
+
+    def make(self, env_id, env_type, num_envs, seed):
+        assert env_type == "gymnasium"
+        return FakePool(env_id, num_envs, seed)
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "TestSpy-v0"])
+def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, env_id):
+    """EnvPoolVectorEnv (over the fake envpool, so on the same gymnasium envs) gives what SameStepVectorEnv
+    with make_env's wrappers gives, step for step: same-step resets at different steps in different envs
+    (Hopper's episodes end when it falls), actions rescaled (TestSpy's bounds are [0, 4]), episode
+    statistics, and normalisation statistics kept per env (CleanRL's: each env has its own wrappers).
+    Close, not equal: gymnasium keeps float32 observations' statistics in float32, this class in float64."""
+    monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+    n = 3
+    ref, pool = pc.make_envs(env_id, n, 0.99), pc.make_envs(env_id, n, 0.99, "envpool")
+    assert pool.single_observation_space == ref.single_observation_space
+    assert pool.single_action_space == ref.single_action_space
+    np.testing.assert_allclose(pool.reset(seed=5), ref.reset(seed=5), rtol=1e-5, atol=1e-5)
+    rng = np.random.default_rng(0)
+    episodes = np.zeros(n, int)
+    for _ in range(300):
+        actions = rng.uniform(-1, 1, (n,) + ref.single_action_space.shape).astype(np.float32)
+        want, got = ref.step(actions), pool.step(actions)
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)  # the next episode's if one ended
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-5, atol=1e-6)  # normalised, clipped rewards
+        np.testing.assert_array_equal(got[2], want[2])
+        np.testing.assert_array_equal(got[3], want[3])
+        episode = [(i, ep["r"], ep["l"], ep["abar"]) for i, ep in want[4]]
+        assert [(i, ep["r"], ep["l"], ep["abar"]) for i, ep in got[4]] == episode
+        episodes[[i for i, _ in got[4]]] += 1
+        if env_id == "TestSpy-v0":  # the raw actions the envs got
+            np.testing.assert_allclose([e.unwrapped.last_action for e in pool.pool.envs],
+                                       [e.unwrapped.last_action for e in ref.envs], rtol=1e-6)  # fmt: skip
+    assert episodes.min() >= 2
+    for i in range(n):
+        want, got = ref.obs_rms(i), pool.obs_rms(i)
+        # Per env: env i's statistics hold its own samples, the first observation, 300 steps and one reset
+        # observation per episode it ended.
+        assert got.count == want.count == pytest.approx(1e-4 + 1 + 300 + episodes[i])
+        np.testing.assert_allclose(got.mean, want.mean, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(got.var, want.var, rtol=1e-5, atol=1e-7)
+        returns = pc.find_wrapper(ref.envs[i], gym.wrappers.NormalizeReward).return_rms
+        assert pool.ret_count[i] == returns.count
+        np.testing.assert_allclose(pool.ret_var[i], returns.var, rtol=1e-5)
+    if env_id == "Hopper-v4":
+        assert len(set(episodes)) > 1  # the envs' episodes ended at different steps
+        assert not np.allclose(pool.obs_rms(0).mean, pool.obs_rms(1).mean)  # not one shared set
+    assert ref.obs_rms(0) is not ref.obs_rms(1)
+
+
+def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(tmp_path, monkeypatch):
+    kw = dict(logdir=str(tmp_path), env="HalfCheetah-v4", env_backend="envpool", num_envs=8)
+    monkeypatch.setitem(sys.modules, "envpool", None)  # `import envpool` now raises ImportError
+    with pytest.raises(pc.ConfigError, match=r'needs the envpool package.*pip install -e "\.\[envpool\]"'):
+        pc.train(pc.Args(**kw))
+    monkeypatch.setitem(sys.modules, "envpool", types.SimpleNamespace(__version__="0.8.4"))
+    with pytest.raises(pc.ConfigError, match=r"envpool 0\.8\.4 is installed; .* needs envpool >= 1\.2"):
+        pc.train(pc.Args(**kw))
+    monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+    with pytest.raises(pc.ConfigError, match="envpool has no task 'NoSuchEnv-v0'.*--env-backend gym"):
+        pc.train(pc.Args(**{**kw, "env": "NoSuchEnv-v0"}))
+    assert not os.listdir(tmp_path)  # nothing was started
+
+
+def test_real_envpool_resets_each_env_in_the_step_that_ends_its_episode():
+    pytest.importorskip("envpool")
+    n = 3
+    envs = pc.make_envs("Hopper-v4", n, 0.99, "envpool")
+    envs.reset(seed=1)
+    rng = np.random.default_rng(0)
+    steps, episodes, end_steps = np.zeros(n, int), np.zeros(n, int), set()
+    for t in range(300):
+        obs, rewards, terminations, truncations, finished = envs.step(
+            rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+        )
+        steps += 1
+        # Hopper's raw reward includes 1 for staying up: a step that only reset an env would have 0.
+        assert np.all(rewards != 0) and np.all(np.abs(obs) <= 10)
+        assert [i for i, _ in finished] == list(np.flatnonzero(terminations | truncations))
+        for i, ep in finished:
+            assert ep["l"] == steps[i]  # every step of the episode was a real one
+            steps[i], episodes[i] = 0, episodes[i] + 1
+            end_steps.add(t)
+    assert episodes.min() >= 2 and len(end_steps) > n  # the envs' episodes ended at different steps
+    for i in range(n):  # per-env statistics: each env's count is its own samples'
+        assert envs.obs_rms(i).count == pytest.approx(1e-4 + 1 + 300 + episodes[i])
+    envs.close()
+
+
+def test_real_envpool_backend_trains_and_evaluates(tmp_path):
+    pytest.importorskip("envpool")
+    s = run(tmp_path, env="HalfCheetah-v4", env_backend="envpool", num_envs=2, total_timesteps=2048,
+            num_steps=512, num_minibatches=8, save_model=True, eval_episodes=1)  # fmt: skip
+    assert s["status"] == "complete" and s["global_step"] == 2048 and s["episodes"] == 2
+    assert math.isfinite(s["final_return"]) and math.isfinite(s["eval_return"])
+    # Env 0's statistics: its first observation, 1024 steps and the reset after its 1000-step episode.
+    assert np.load(os.path.join(s["run_dir"], "obs_rms.npz"))["count"] == pytest.approx(1e-4 + 1 + 1024 + 1)
 
 
 # ---------------------------------------------------------------------------- runs

@@ -1,0 +1,154 @@
+"""Speed of the ways to step many envs, side by side in one run (a script, not a test).
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_vec.py
+    OMP_NUM_THREADS=1 python benchmarks/bench_vec.py --cleanrl /path/to/cleanrl/ppo_continuous_action.py
+
+Part 1, env-only loops on HalfCheetah-v4 with uniform random actions drawn beforehand (steps/s counts
+env steps, so a vector step of 8 envs is 8): one bare env; gymnasium's SyncVectorEnv of 8 bare envs;
+SyncVectorEnv (same-step autoreset) and the trainer's SameStepVectorEnv, both over the trainer's wrapper
+stack (normalisation, aBAR), at 1 and 8 envs, the figures the default backend was chosen from; envpool
+(sync) of 1, 8 and 32 bare envs, and the trainer's envpool backend (the same wrappers in numpy) at 8 and
+32, where envpool is installed.
+
+Part 2, the trainer at the issue's config, 8 envs x 256 steps, with CleanRL's settings otherwise (the
+gaussian head, sigma_init 1.0, 32 minibatches, 10 epochs), for each backend, and CleanRL's own script at
+the same config in the same run. That script takes only total_timesteps on its command line, so its
+num_envs and num_steps defaults are set in a temporary copy; its algorithm is untouched. Without it the
+ratio is to the issue's 4,400 steps/s, measured on another day and under another load.
+
+Figures from a loaded machine move together with the load: compare only ratios from the same run.
+"""
+
+import argparse
+import contextlib
+import io
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import warnings
+
+import gymnasium as gym
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from bench_train import env_loop_sps
+
+import ppo_continuous as pc
+
+ENV = "HalfCheetah-v4"
+# Raw HalfCheetah-v4 steps/s that the issue measured on this machine kind (2 cores), and CleanRL's
+# training steps/s at 8 envs x 256 steps.
+ISSUE = {"one env": 26_000, "SyncVectorEnv, bare": 23_000, "envpool 1": 7_000, "envpool 8": 27_000,
+         "envpool 32": 43_000, "AsyncVectorEnv of 2 workers": 5_000}  # fmt: skip
+ISSUE_CLEANRL_SPS = 4_400
+CLEANRL_SCRIPT = "/tmp/cleanrl/ppo_continuous_action.py"
+
+
+def env_loops(env_steps: int) -> list:
+    """(label, envs, env steps/s, the issue's figure or None) of every env-only loop."""
+    rows = []
+
+    def add(label, num_envs, envs, issue=None):
+        vector = hasattr(envs, "single_action_space")  # a vector env resets its envs itself
+        shape = (num_envs,) + envs.single_action_space.shape if vector else envs.action_space.shape
+        with warnings.catch_warnings():  # envpool warns that reset(seed=) cannot reseed it
+            warnings.simplefilter("ignore")
+            sps = env_loop_sps(envs, max(env_steps // num_envs, 100), shape, vector)
+        rows.append((label, num_envs, sps * num_envs, issue))
+        envs.close()
+
+    add("one env (gym.make)", 1, pc.make_raw_env(ENV), ISSUE["one env"])
+    bare = [lambda: pc.make_raw_env(ENV)] * 8
+    add("SyncVectorEnv, bare envs", 8, gym.vector.SyncVectorEnv(bare), ISSUE["SyncVectorEnv, bare"])
+    for n in (1, 8):
+        wrapped = [pc.make_env(ENV, 0.99)] * n
+        same_step = gym.vector.AutoresetMode.SAME_STEP
+        add("SyncVectorEnv (same-step), trainer's wrappers", n,
+            gym.vector.SyncVectorEnv(wrapped, autoreset_mode=same_step, copy=False))  # fmt: skip
+        add("SameStepVectorEnv (--env-backend gym)", n, pc.make_envs(ENV, n, 0.99))
+    try:
+        envpool = pc.import_envpool()
+    except pc.ConfigError as e:
+        print(f"note: no envpool rows: {e}", file=sys.stderr)
+        return rows
+    for n in (1, 8, 32):
+        pool = envpool.make(ENV, env_type="gymnasium", num_envs=n, seed=0)
+        add("envpool (sync), bare envs", n, pool, ISSUE[f"envpool {n}"])
+    for n in (8, 32):
+        add("EnvPoolVectorEnv (--env-backend envpool)", n, pc.make_envs(ENV, n, 0.99, "envpool"))
+    return rows
+
+
+def cleanrl_sps(script: str, num_envs: int, num_steps: int, total_timesteps: int) -> int:
+    """CleanRL's script at num_envs x num_steps: its last printed SPS (global_step over time since start)."""
+    with open(script) as f:
+        source = f.read()
+    for field, value in (("num_envs", num_envs), ("num_steps", num_steps)):
+        source, count = re.subn(rf"^(\s+{field}: int = )\d+", rf"\g<1>{value}", source, flags=re.MULTILINE)
+        if count != 1:
+            raise SystemExit(f"cannot find the default of {field} in {script}")
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = os.path.join(tmp, "ppo_continuous_action.py")
+        with open(copy, "w") as f:
+            f.write(source)
+        out = subprocess.run(
+            [sys.executable, copy, str(total_timesteps)],
+            capture_output=True, text=True, cwd=tmp, env=dict(os.environ, OMP_NUM_THREADS="1"), check=True,
+        )  # fmt: skip
+    return [int(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("SPS:")][-1]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env-steps", type=int, default=16_000, help="env steps of each env-only loop")
+    parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of 8 x 256 steps")
+    parser.add_argument("--cleanrl", default=CLEANRL_SCRIPT if os.path.exists(CLEANRL_SCRIPT) else None,
+                        help=f"CleanRL's ppo_continuous_action.py (default: {CLEANRL_SCRIPT} if it exists)")  # fmt: skip
+    opts = parser.parse_args()
+    if os.environ.get("OMP_NUM_THREADS") != "1":
+        print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
+    load_before = os.getloadavg()[0]
+
+    rows = env_loops(opts.env_steps)
+
+    num_envs, num_steps = 8, 256
+    steps = opts.iterations * num_envs * num_steps
+    trainer = {}
+    backends = ["gym"] + (["envpool"] if any("envpool" in label for label, *_ in rows) else [])
+    with tempfile.TemporaryDirectory() as logdir, contextlib.redirect_stdout(io.StringIO()):
+        for backend in backends:
+            args = pc.Args(env=ENV, policy="gaussian", sigma_init=1.0, num_envs=num_envs, num_steps=num_steps,
+                           total_timesteps=steps, env_backend=backend, logdir=logdir)  # fmt: skip
+            trainer[backend] = pc.train(args)["sps"]
+    cleanrl = cleanrl_sps(opts.cleanrl, num_envs, num_steps, steps) if opts.cleanrl else None
+
+    print(f"\n{ENV}; load average {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+          f"(2 = both cores busy elsewhere)\n")  # fmt: skip
+    one_env = rows[0][2]
+    print("| env-only loop | envs | steps/s | vs one env | issue's figure (another load) |")
+    print("|---|---:|---:|---:|---:|")
+    for label, n, sps, issue in rows:
+        print(f"| {label} | {n} | {sps:,.0f} | {sps / one_env:.2f}x | {f'{issue:,}' if issue else ''} |")
+    print(f"| AsyncVectorEnv, 2 workers (not run) | | | | {ISSUE['AsyncVectorEnv of 2 workers']:,} |")
+
+    print(
+        f"\ntrainer at {num_envs} envs x {num_steps} steps, CleanRL's settings, {opts.iterations} iterations:\n"
+    )
+    print("| run | steps/s | vs CleanRL, this run | vs the issue's CleanRL 4,400 |")
+    print("|---|---:|---:|---:|")
+    if cleanrl:
+        print(f"| CleanRL ppo_continuous_action.py (SyncVectorEnv) | {cleanrl:,} | 1.00x | "
+              f"{cleanrl / ISSUE_CLEANRL_SPS:.2f}x |")  # fmt: skip
+    for backend, sps in trainer.items():
+        same_run = f"{sps / cleanrl:.2f}x" if cleanrl else "not run"
+        print(f"| ppo_continuous.py --env-backend {backend} | {sps:,} | {same_run} | "
+              f"{sps / ISSUE_CLEANRL_SPS:.2f}x |")  # fmt: skip
+    if not cleanrl:
+        print(f"\nCleanRL was not run (no --cleanrl script): its figure is the issue's {ISSUE_CLEANRL_SPS:,}, "
+              "not re-measured")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
