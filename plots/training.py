@@ -107,6 +107,8 @@ def fig6(runs, out, sigma_init=SIGMA_INIT, log=print):
     """Final aBAR and std (bars, left axis) and final return (points, right axis)
     for Gaussian, GEntmax and GBounds: more boundary actions, lower return?"""
     sel = main_runs(runs, BIAS_LABELS, sigma_init, highdim=False)
+    # a task with Gaussian runs alone (table1's) is not a bias experiment: leave it out
+    sel = [r for r in sel if any(o.task == r.task and o.label != "Gaussian" for o in sel)]
     tasks = sorted_tasks(sel)
     if not tasks:
         log("fig6_bias: no Gaussian/GEntmax/GBounds runs, skipped")
