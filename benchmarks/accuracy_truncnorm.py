@@ -35,7 +35,6 @@ def baseline_log_prob(loc, scale, x, lo, hi, clamp):
 def main():
     print(f"{len(BOUNDS) * len(LOCS) * len(SCALES)} parameter sets x {len(QS)} points "
           "(bounds [-1, 1] and [4, 4.5], loc -10..10, scale 1e-4..1e3)")
-    rows = []
     for dtype, tol in ((torch.float32, (1e-5, 1e-6, 1e-5, 1e-4)), (torch.float64, (1e-10,) * 4)):
         worst = dict(log_prob=0.0, cdf=0.0, entropy=0.0, variance=0.0)
         bad = {"textbook": [0, 0.0], "clamped Phi (torchrl)": [0, 0.0]}

@@ -22,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+import envs as envlib
 import ppo_continuous as pc
 from policies import HEADS
 
@@ -66,21 +67,21 @@ def main():
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
 
     defaults = pc.Args()
-    raw = pc.make_raw_env(opts.env)
+    raw = envlib.make_raw_env(opts.env)
     raw_sps = env_loop_sps(raw, opts.env_steps, raw.action_space.shape, vector=False)
     raw.close()
-    envs = pc.make_envs(opts.env, 1, defaults.gamma)
+    envs = envlib.make_envs(opts.env, 1, defaults.gamma)
     wrapped_sps = env_loop_sps(envs, opts.env_steps, (1,) + envs.single_action_space.shape, vector=True)
     envs.close()
 
     made = []
-    real_make_envs = pc.make_envs
+    real_make_envs = envlib.make_envs
 
     def timed_make_envs(*a, **kw):
         made.append(TimedEnvs(real_make_envs(*a, **kw)))
         return made[-1]
 
-    pc.make_envs = timed_make_envs
+    envlib.make_envs = timed_make_envs
     best = {}  # policy -> (sps, shares) of its fastest repeat
     with tempfile.TemporaryDirectory() as logdir:
         for _ in range(opts.repeats):  # round robin, so a burst of load elsewhere hits every head alike
@@ -93,7 +94,7 @@ def main():
                 shares = [x / train_seconds for x in (sec["rollout"], made[-1].step_seconds, sec["update"])]
                 if summary["sps"] > best.get(policy, (0,))[0]:
                     best[policy] = (summary["sps"], shares)
-    pc.make_envs = real_make_envs
+    envlib.make_envs = real_make_envs
     rows = [(policy, sps, shares) for policy, (sps, shares) in best.items()]
 
     threads = os.environ.get("OMP_NUM_THREADS")

@@ -35,6 +35,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from bench_train import env_loop_sps
 
+import envs as envlib
 import ppo_continuous as pc
 
 ENV = "HalfCheetah-v4"
@@ -59,17 +60,17 @@ def env_loops(env_steps: int) -> list:
         rows.append((label, num_envs, sps * num_envs, issue))
         envs.close()
 
-    add("one env (gym.make)", 1, pc.make_raw_env(ENV), ISSUE["one env"])
-    bare = [lambda: pc.make_raw_env(ENV)] * 8
+    add("one env (gym.make)", 1, envlib.make_raw_env(ENV), ISSUE["one env"])
+    bare = [lambda: envlib.make_raw_env(ENV)] * 8
     add("SyncVectorEnv, bare envs", 8, gym.vector.SyncVectorEnv(bare), ISSUE["SyncVectorEnv, bare"])
     for n in (1, 8):
-        wrapped = [pc.make_env(ENV, 0.99)] * n
+        wrapped = [envlib.make_env(ENV, 0.99)] * n
         same_step = gym.vector.AutoresetMode.SAME_STEP
         add("SyncVectorEnv (same-step), trainer's wrappers", n,
             gym.vector.SyncVectorEnv(wrapped, autoreset_mode=same_step, copy=False))  # fmt: skip
-        add("SameStepVectorEnv (--env-backend gym)", n, pc.make_envs(ENV, n, 0.99))
+        add("SameStepVectorEnv (--env-backend gym)", n, envlib.make_envs(ENV, n, 0.99))
     try:
-        envpool = pc.import_envpool()
+        envpool = envlib.import_envpool()
     except pc.ConfigError as e:
         print(f"note: no envpool rows: {e}", file=sys.stderr)
         return rows
@@ -77,7 +78,7 @@ def env_loops(env_steps: int) -> list:
         pool = envpool.make(ENV, env_type="gymnasium", num_envs=n, seed=0)
         add("envpool (sync), bare envs", n, pool, ISSUE[f"envpool {n}"])
     for n in (8, 32):
-        add("EnvPoolVectorEnv (--env-backend envpool)", n, pc.make_envs(ENV, n, 0.99, "envpool"))
+        add("EnvPoolVectorEnv (--env-backend envpool)", n, envlib.make_envs(ENV, n, 0.99, "envpool"))
     return rows
 
 

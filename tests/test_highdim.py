@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+import envs as envlib
 import ppo_continuous as pc
 
 needs_dmc = pytest.mark.skipif(
@@ -25,7 +26,7 @@ def test_dog_walk_trains_and_writes_a_complete_summary(tmp_path, policy):
     summary = json.loads((tmp_path / policy / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["global_step"] == 2048
     assert summary["final_action_std"] is not None and math.isfinite(summary["final_action_std"])
-    envs = pc.make_envs(args.env, 1, args.gamma)
+    envs = envlib.make_envs(args.env, 1, args.gamma)
     assert envs.single_observation_space.shape == (223,)
     assert envs.single_action_space.shape == (38,)
     envs.close()

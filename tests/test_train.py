@@ -23,6 +23,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+import envs as envlib
 import ppo_continuous as pc
 import toy_envs
 from policies import HEADS
@@ -128,7 +129,7 @@ def test_abar_at_initialisation(tmp_path):
 
 # ----------------------------------------------------------------------- autoreset
 def test_same_step_autoreset_returns_the_next_episodes_first_observation():
-    envs = pc.SameStepVectorEnv([lambda: gym.wrappers.RecordEpisodeStatistics(gym.make("ToyTarget-v0"))] * 2)
+    envs = envlib.SameStepVectorEnv([lambda: gym.wrappers.RecordEpisodeStatistics(gym.make("ToyTarget-v0"))] * 2)
     obs = envs.reset(seed=0)
     np.testing.assert_array_equal(obs, [[0, 1], [0, 1]])  # phase t/T, 1 - t/T
     for t in range(1, 33):
@@ -155,7 +156,7 @@ def test_no_stored_transition_comes_from_a_reset_step(tmp_path, monkeypatch, bac
     # at 32, 65, 98, ... and only 124 of them). envpool: the fake below, envpool's API over gymnasium envs,
     # which refuses to step an env whose episode has ended (envpool would then do its next-step reset).
     if backend == "envpool":
-        monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+        monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
     s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", num_envs=num_envs, env_backend=backend, **TOY)
     episodes = read_csv(s["run_dir"], "episodes.csv")
     assert [e["global_step"] for e in episodes] == [32.0 * num_envs * (i // num_envs + 1) for i in range(128)]
@@ -216,7 +217,7 @@ for _id, _cls in [("TestSpy-v0", SpyEnv), ("TestUnbounded-v0", UnboundedEnv), ("
 
 
 def test_actions_are_rescaled_to_the_unit_box_and_abar_counts_the_bounds():
-    env = pc.make_env("TestSpy-v0", 0.99)()
+    env = envlib.make_env("TestSpy-v0", 0.99)()
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
     spy = env.unwrapped
     env.reset(seed=0)
@@ -230,7 +231,7 @@ def test_actions_are_rescaled_to_the_unit_box_and_abar_counts_the_bounds():
 
 def test_observations_and_rewards_are_normalised_and_clipped_at_10():
     # One outlier among n samples has a z-score of at most sqrt(n - 1): past 101 samples it exceeds 10.
-    env = pc.make_env("TestOutlier-v0", 0.99)()
+    env = envlib.make_env("TestOutlier-v0", 0.99)()
     env.reset(seed=0)
     for t in range(1, 201):
         obs, reward, _, truncated, _ = env.step(np.zeros(1, np.float32))
@@ -268,10 +269,10 @@ def test_bad_input_gets_a_clear_error(tmp_path, kw, message):
 def test_env_from_a_missing_package_names_the_package(tmp_path, monkeypatch):
     if importlib.util.find_spec("shimmy") is None:  # the real message, where shimmy is missing
         with pytest.raises(pc.ConfigError, match="shimmy"):
-            pc.make_raw_env("dm_control/dog-walk-v0")
-    monkeypatch.setitem(pc.ENV_PROVIDERS, "fake/", (("no_such_module_here",), "pip install fake-suite"))
+            envlib.make_raw_env("dm_control/dog-walk-v0")
+    monkeypatch.setitem(envlib.ENV_PROVIDERS, "fake/", (("no_such_module_here",), "pip install fake-suite"))
     with pytest.raises(pc.ConfigError, match="'fake/walk-v0' needs a package .* pip install fake-suite"):
-        pc.make_raw_env("fake/walk-v0")
+        envlib.make_raw_env("fake/walk-v0")
 
 
 def test_pusher_v4_on_mujoco_3_names_both_fixes():
@@ -280,7 +281,7 @@ def test_pusher_v4_on_mujoco_3_names_both_fixes():
     if int(mujoco.__version__.split(".")[0]) < 3:
         pytest.skip("mujoco < 3 runs Pusher-v4")
     with pytest.raises(pc.ConfigError, match=r'pip install "mujoco<3".*Pusher-v5'):
-        pc.make_raw_env("Pusher-v4")
+        envlib.make_raw_env("Pusher-v4")
 
 
 def test_cli_flags_are_cleanrl_s():
@@ -361,9 +362,9 @@ def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatc
     (Hopper's episodes end when it falls), actions rescaled (TestSpy's bounds are [0, 4]), episode
     statistics, and normalisation statistics kept per env (CleanRL's: each env has its own wrappers).
     Close, not equal: gymnasium keeps float32 observations' statistics in float32, this class in float64."""
-    monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+    monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
     n = 3
-    ref, pool = pc.make_envs(env_id, n, 0.99), pc.make_envs(env_id, n, 0.99, "envpool")
+    ref, pool = envlib.make_envs(env_id, n, 0.99), envlib.make_envs(env_id, n, 0.99, "envpool")
     assert pool.single_observation_space == ref.single_observation_space
     assert pool.single_action_space == ref.single_action_space
     np.testing.assert_allclose(pool.reset(seed=5), ref.reset(seed=5), rtol=1e-5, atol=1e-5)
@@ -390,7 +391,7 @@ def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatc
         assert got.count == want.count == pytest.approx(1e-4 + 1 + 300 + episodes[i])
         np.testing.assert_allclose(got.mean, want.mean, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(got.var, want.var, rtol=1e-5, atol=1e-7)
-        returns = pc.find_wrapper(ref.envs[i], gym.wrappers.NormalizeReward).return_rms
+        returns = envlib.find_wrapper(ref.envs[i], gym.wrappers.NormalizeReward).return_rms
         assert pool.ret_count[i] == returns.count
         np.testing.assert_allclose(pool.ret_var[i], returns.var, rtol=1e-5)
     if env_id == "Hopper-v4":
@@ -407,7 +408,7 @@ def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(t
     monkeypatch.setitem(sys.modules, "envpool", types.SimpleNamespace(__version__="0.8.4"))
     with pytest.raises(pc.ConfigError, match=r"envpool 0\.8\.4 is installed; .* needs envpool >= 1\.2"):
         pc.train(pc.Args(**kw))
-    monkeypatch.setattr(pc, "import_envpool", FakeEnvPool)
+    monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
     with pytest.raises(pc.ConfigError, match="envpool has no task 'NoSuchEnv-v0'.*--env-backend gym"):
         pc.train(pc.Args(**{**kw, "env": "NoSuchEnv-v0"}))
     assert not os.listdir(tmp_path)  # nothing was started
@@ -416,7 +417,7 @@ def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(t
 def test_real_envpool_resets_each_env_in_the_step_that_ends_its_episode():
     pytest.importorskip("envpool")
     n = 3
-    envs = pc.make_envs("Hopper-v4", n, 0.99, "envpool")
+    envs = envlib.make_envs("Hopper-v4", n, 0.99, "envpool")
     envs.reset(seed=1)
     rng = np.random.default_rng(0)
     steps, episodes, end_steps = np.zeros(n, int), np.zeros(n, int), set()
@@ -527,7 +528,7 @@ def test_flat_adam_is_torch_adam_with_clip_grad_norm():
 def test_one_sample_running_mean_std_is_gymnasium_s():
     rng = np.random.default_rng(0)
     for shape, dtype in [((17,), np.float32), ((), np.float64)]:
-        mine, ref = pc.OneSampleRunningMeanStd(shape=shape), gym.wrappers.utils.RunningMeanStd(shape=shape)
+        mine, ref = envlib.OneSampleRunningMeanStd(shape=shape), gym.wrappers.utils.RunningMeanStd(shape=shape)
         for _ in range(500):
             x = (rng.normal(3.0, 5.0, (1,) + shape)).astype(dtype)
             mine.update(x)
