@@ -7,6 +7,7 @@ below with the same interface, so the trainer never asks which head it holds:
     head = make_head("sa-tgaussian", act_dim, sigma_init=0.5)
     out = actor(obs)                          # (B, head.n_outputs)
     sample = head.sample(out)                 # what the rollout buffer stores
+    # (head.numpy_sampler() gives the same draw in numpy, for the trainer's per-step path)
     action = head.env_action(sample)          # what the env receives, in [-1, 1]
     head.log_prob(out, sample), head.entropy(out)      # (B,), summed over action dims
     head.deterministic(out), head.scale(out), head.action_std(out)
@@ -19,13 +20,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.special
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.distributions import Beta, Distribution, Normal, constraints
 from torch.distributions.utils import broadcast_all
 
-from scale_adjust import check_discount_args, discount
+from scale_adjust import _Discount, check_discount_args, discount
 
 __all__ = [
     "TruncatedNormal",
@@ -316,95 +318,206 @@ def _k_rsample(loc, scale, low, high, u, grad=True):
 # Fast path. When every loc lies inside [low, high] (always so for the tanh-bounded
 # policies) alpha <= 0 <= beta: Z = (erf(beta/sqrt2) - erf(alpha/sqrt2))/2 is a sum of two
 # terms of one sign, nothing is in a tail, and the textbook forms are exact in the input's
-# own dtype. Per-op overhead dominates at PPO's sizes, so these kernels use few ops.
-
-def _fast_floor(dtype):
-    return math.log(torch.finfo(dtype).tiny) + 1  # exp() stays a normal number
-
+# own dtype. At PPO's sizes (a minibatch of 64 x 6, a step of 1 x 6) the cost is per op, not
+# per number, so these kernels use few ops: alpha and beta travel stacked as one (2, ...)
+# array, and constants are cached 0-dim tensors, since an op with a Python scalar costs
+# twice one with a tensor here (torch 2.13 converts the scalar to a tensor on every call).
 
 _LOG_Z_SHIFT = _LOG_SQRT_2PI - math.log(2)  # log Z + log sqrt(2 pi) = log(erf_b - erf_a) + this
 
 
+class _TorchOps:
+    """What the fast kernels need, for torch tensors (any device)."""
+
+    erfc, ndtri, minimum, copysign, clip = (torch.special.erfc, torch.special.ndtri, torch.minimum,
+                                            torch.copysign, torch.clamp)
+
+    @staticmethod
+    def convert(x, dtype):
+        return x.to(dtype)
+
+    @staticmethod
+    def stack(values, like):
+        return torch.stack(torch.broadcast_tensors(
+            *(torch.as_tensor(v, dtype=like.dtype, device=like.device) for v in values)))
+
+
+class _NumpyOps:
+    """The same for numpy arrays (the trainer's per-step path), with scipy.special."""
+
+    erfc, ndtri, minimum, copysign = scipy.special.erfc, scipy.special.ndtri, np.minimum, np.copysign
+
+    @staticmethod
+    def clip(x, low, high):
+        return np.minimum(np.maximum(x, low), high)  # np.clip costs 4x as much on 6 numbers
+
+    @staticmethod
+    def convert(x, dtype):
+        return x.astype(dtype, copy=False)
+
+    @staticmethod
+    def stack(values, like):
+        return np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=like.dtype) for v in values)))
+
+
+_CACHE: dict = {}  # constants, by value, dtype, device and shape; built on first use
+
+
+def _stacked(values, like, nd, axis=0):
+    """Stack of `values` (floats or arrays) as an array like `like` (torch or numpy, its dtype
+    and device), shaped to broadcast along `axis` against nd-dim arrays; for floats, cached."""
+    floats = all(type(v) is float for v in values)
+    key = (values, like.dtype, getattr(like, "device", None), nd, axis)
+    if floats and key in _CACHE:
+        return _CACHE[key]
+    out = (_NumpyOps if isinstance(like, np.ndarray) else _TorchOps).stack(values, like)
+    lead = (1,) * axis + (len(values),)
+    out = out.reshape(lead + (1,) * (nd + len(lead) - axis - out.ndim) + tuple(out.shape[1:]))
+    if floats:
+        _CACHE[key] = out
+    return out
+
+
+def _c(value: float, like: torch.Tensor) -> torch.Tensor:
+    """A cached 0-dim tensor of value with like's dtype and device."""
+    key = (value, like.dtype, like.device)
+    if key not in _CACHE:
+        _CACHE[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
+    return _CACHE[key]
+
+
+_FLOOR = {dtype: math.log(torch.finfo(dtype).tiny) + 1 for dtype in (torch.float16, torch.bfloat16,
+                                                                         torch.float32, torch.float64)}
+
+
+def _fast_floor(like):
+    return _c(_FLOOR[like.dtype], like)  # exp() of it stays a normal number
+
+
 def _fast_standardise(loc, scale, low, high):
+    """1/sigma, (alpha, beta) stacked, and log(sqrt(2 pi) Z), the normaliser with the density's
+    constant."""
     inv = scale.reciprocal()
-    alpha, beta = (low - loc) * inv, (high - loc) * inv
-    # log(sqrt(2 pi) Z): the normaliser and the density's constant in one term
-    lz = torch.log(torch.erf(beta / _SQRT2) - torch.erf(alpha / _SQRT2)).add_(_LOG_Z_SHIFT)
-    return inv, alpha, beta, lz
+    ab = (_stacked((low, high), loc, max(loc.ndim, scale.ndim)) - loc) * inv
+    e_a, e_b = torch.erf(ab * _c(1 / _SQRT2, loc)).unbind(0)
+    return inv, ab, torch.log(e_b - e_a) + _c(_LOG_Z_SHIFT, loc)
 
 
-def _fast_p(alpha, beta, lz):
-    """P_a = phi(alpha)/Z and P_b = phi(beta)/Z."""
-    floor = _fast_floor(alpha.dtype)
-    nlz = -lz
-    pa = torch.exp(torch.addcmul(nlz, alpha, alpha, value=-0.5).clamp_(min=floor))
-    pb = torch.exp(torch.addcmul(nlz, beta, beta, value=-0.5).clamp_(min=floor))
-    return pa, pb
+def _fast_p(ab, lz):
+    """(P_a, P_b) = (phi(alpha), phi(beta)) / Z, stacked."""
+    return torch.exp(torch.addcmul(-lz, ab, ab, value=-0.5).clamp_(min=_fast_floor(ab)))
+
+
+def _fast_log_prob(loc, sigma, low, high, x):
+    """log_prob on the fast path, and what its derivatives need (see _fast_log_prob_grads)."""
+    inv, ab, lz = _fast_standardise(loc, sigma, low, high)
+    xi = (x - loc) * inv
+    lp = torch.addcmul(lz + torch.log(sigma), xi, xi, value=0.5).neg_()
+    inside = (x >= _c(low, x) if type(low) is float else x >= low) & (
+        x <= _c(high, x) if type(high) is float else x <= high)
+    return torch.where(inside, lp, _c(-math.inf, lp)), (inv, ab, lz, xi, inside)
+
+
+def _fast_log_prob_grads(grad, inv, ab, lz, xi, inside):
+    """grad times d log_prob / d (loc, sigma), and grad / sigma (d/dx = -that * xi)."""
+    p = _fast_p(ab, lz)
+    p_a, p_b = p.unbind(0)
+    ap_a, bp_b = (ab * p).unbind(0)
+    g = grad * inv * inside
+    # d/dloc = (xi + P_b - P_a)/sigma; d/dsigma = (xi^2 - 1 + beta P_b - alpha P_a)/sigma
+    g_loc = g * (xi + p_b - p_a)
+    g_sigma = g * (torch.addcmul(bp_b - ap_a, xi, xi) - _c(1.0, xi))
+    return g_loc, g_sigma, g
 
 
 class _FastLogProb(torch.autograd.Function):
-    """log_prob on the fast path; derivatives are formed only if backward runs."""
+    """TruncatedNormal.log_prob on the fast path; derivatives are formed only if backward runs."""
 
     @staticmethod
     def forward(ctx, loc, scale, low, high, x):
-        inv, alpha, beta, lz = _fast_standardise(loc, scale, low, high)
-        xi = (x - loc) * inv
-        lp = torch.addcmul(lz + torch.log(scale), xi, xi, value=0.5).neg_()
-        inside = (x >= low) & (x <= high)
-        lp = lp.masked_fill(~inside, -math.inf)
-        ctx.save_for_backward(inv, alpha, beta, lz, xi, inside)
+        lp, saved = _fast_log_prob(loc, scale, low, high, x)
+        ctx.save_for_backward(*saved)
         ctx.shapes = (loc.shape, scale.shape, x.shape)
         return lp
 
     @staticmethod
     def backward(ctx, grad):
-        inv, alpha, beta, lz, xi, inside = ctx.saved_tensors
-        pa, pb = _fast_p(alpha, beta, lz)
-        g = grad * inv * inside
-        # d/dloc = (xi + P_b - P_a)/sigma; d/dscale = (xi^2 - 1 + beta P_b - alpha P_a)/sigma
-        g_loc = g * (xi + pb - pa)
-        g_scale = g * torch.addcmul(torch.addcmul(xi * xi - 1, beta, pb), alpha, pa, value=-1)
+        g_loc, g_scale, g = _fast_log_prob_grads(grad, *ctx.saved_tensors)
         s_loc, s_scale, s_x = ctx.shapes
-        return (g_loc.sum_to_size(s_loc), g_scale.sum_to_size(s_scale), None, None,
-                (-g * xi).sum_to_size(s_x))
+        g_x = (-g * ctx.saved_tensors[3]).sum_to_size(s_x) if ctx.needs_input_grad[4] else None
+        return g_loc.sum_to_size(s_loc), g_scale.sum_to_size(s_scale), None, None, g_x
 
 
-_ERFC_SIGNS = torch.tensor([1 / _SQRT2, -1 / _SQRT2], dtype=torch.float64)
-_BOUNDS_CACHE: dict = {}
+class _TanhTruncatedLogProb(torch.autograd.Function):
+    """The truncated heads' log-prob in one autograd node, summed over the action dimensions.
 
+    mu = tanh(out) (eq. 6 on [-1, 1]) and sigma = exp(log_std) * d(mu), with d of eq. 8 for
+    adjust = (k, d_min) (eq. 7) or d = 1 for adjust = None; then TruncatedNormal(mu, sigma,
+    -1, 1).log_prob(x). At a minibatch of 64 x 6 the cost is per op and per autograd node,
+    so the chain is one node. x (the stored sample) gets no gradient.
+    """
 
-def _stacked_bounds(low, high) -> torch.Tensor:
-    """(2, ...) float64 tensor of the two bounds; cached for Python floats (the heads' +-1)."""
-    if isinstance(low, float) and isinstance(high, float):
-        if (low, high) not in _BOUNDS_CACHE:
-            _BOUNDS_CACHE[(low, high)] = torch.tensor([low, high], dtype=torch.float64)
-        return _BOUNDS_CACHE[(low, high)]
-    return torch.stack(torch.broadcast_tensors(torch.as_tensor(low, dtype=torch.float64),
-                                               torch.as_tensor(high, dtype=torch.float64)))
+    @staticmethod
+    def forward(ctx, out, log_std, x, adjust):
+        mu, sigma = torch.tanh(out), log_std.exp()
+        saved = (mu, sigma)
+        if adjust is not None:
+            d, dev, r, y, half = _Discount.value(mu, -1.0, 1.0, *adjust)
+            saved += (d, dev, r, y)
+            ctx.adjust = (half,) + adjust
+            sigma = sigma * d
+        lp, parts = _fast_log_prob(mu, sigma, -1.0, 1.0, x)
+        ctx.save_for_backward(*saved, *parts)
+        ctx.log_std_shape = log_std.shape
+        return lp.sum(-1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        saved = ctx.saved_tensors
+        mu, sigma0 = saved[:2]
+        adjusted = ctx.adjust if len(saved) > 7 else None
+        d, dev, r, y = saved[2:6] if adjusted else (None,) * 4
+        g_mu, g_sigma, _ = _fast_log_prob_grads(grad.unsqueeze(-1), *saved[-5:])
+        if adjusted:  # sigma = sigma0 * d(mu): the chain rule through eq. 8 as well
+            g_mu = torch.addcmul(g_mu, g_sigma * sigma0, _Discount.slope(dev, r, y, *adjusted))
+            g_sigma = g_sigma * d
+        # d mu / d out = 1 - mu^2; d sigma / d log_std = sigma (sigma0 * d, d constant in log_std)
+        g_out = g_mu * torch.addcmul(_c(1.0, mu), mu, mu, value=-1)
+        g_log_std = (g_sigma * sigma0).sum_to_size(ctx.log_std_shape)
+        return g_out, g_log_std, None, None
 
 
 def _fast_sample(loc, scale, low, high, u):
-    """Inverse-CDF draw (eq. 5) for loc inside [low, high]; bounds may be Python floats.
+    """Inverse-CDF draw (eq. 5) for loc inside [low, high], from torch tensors or numpy arrays.
 
-    Runs in float64: near the centre the CDF is ~1/2, whose float32 spacing would put an
-    absolute error of ~1e-7 scales on every sample. Both bounds and both tails go through
-    one erfc call (per-op overhead dominates on the per-step path, batch 1). No autograd:
-    callers run it under no_grad (or inside a custom Function's forward).
+    Bounds may be Python floats. Runs in float64: near the centre the CDF is ~1/2, whose
+    float32 spacing would put an absolute error of ~1e-7 scales on every sample. Both
+    bounds and both tails go through one erfc call. No autograd: callers run it under
+    no_grad (or inside a custom Function's forward).
     """
+    nd = max(loc.ndim, scale.ndim, u.ndim)
+    return _inverse_cdf(loc, scale, low, high, u, *_sample_constants(low, high, u, nd))
+
+
+def _sample_constants(low, high, like, nd):
+    """_inverse_cdf's bounds (on axis 0) and erfc signs (on axis 1) for nd-dim parameters."""
+    return _stacked((low, high), like, nd + 1), _stacked((1 / _SQRT2, -1 / _SQRT2), like, nd, axis=1)
+
+
+def _inverse_cdf(loc, scale, low, high, u, bounds, signs):
+    """_fast_sample's arithmetic, given its constants (the trainer's per-step sampler keeps them)."""
+    xp = _NumpyOps if isinstance(loc, np.ndarray) else _TorchOps
     dtype = loc.dtype
-    loc, scale, u = loc.to(torch.float64), scale.to(torch.float64), u.to(torch.float64)
-    bounds = _stacked_bounds(low, high)
-    nd = max(loc.dim(), scale.dim(), u.dim(), bounds.dim() - 1)
-    ab = (bounds.view((2,) + (1,) * (nd + 1 - bounds.dim()) + bounds.shape[1:]) - loc) / scale
-    # e[0] = erfc(+(alpha, beta)/sqrt2) = 2 Phi_c, e[1] = erfc(-(alpha, beta)/sqrt2) = 2 Phi
-    e = torch.erfc(ab * _ERFC_SIGNS.view((2, 1) + (1,) * nd))
-    # m_lo = 2 (Phi(alpha) + u Z), the target's lower mass; m_up = 2 - m_lo, its upper mass
-    m_up, m_lo = torch.lerp(e[:, 0], e[:, 1], u).unbind(0)
-    # ndtri of whichever mass is below 1/2 keeps precision near both bounds
-    lower = m_lo < m_up
-    xi = torch.special.ndtri(torch.minimum(m_up, m_lo) * 0.5)
-    xi = torch.where(lower, xi, -xi)
-    return torch.clamp(torch.addcmul(loc, scale, xi), low, high).to(dtype)
+    loc, scale = xp.convert(loc, u.dtype), xp.convert(scale, u.dtype)  # u is float64
+    # e[i] = erfc((+x_i, -x_i)/sqrt2) = 2 (Phi_c, Phi)(x_i) for x_0 = alpha, x_1 = beta
+    e = xp.erfc((bounds - loc) / scale * signs)
+    # m_up = 2 (Phi_c(alpha) - u Z) and m_lo = 2 (Phi(alpha) + u Z), the target's upper and
+    # lower masses, each from the differences that are accurate near its own bound
+    m_up, m_lo = e[0] + u * (e[1] - e[0])
+    # ndtri of whichever mass is below 1/2 keeps precision near both bounds; that is the
+    # side of the centre the sample lies on
+    xi = xp.copysign(xp.ndtri(xp.minimum(m_up, m_lo) * 0.5), m_lo - m_up)
+    return xp.convert(xp.clip(loc + scale * xi, low, high), dtype)
 
 
 def _kf_rsample(loc, scale, low, high, u, grad=True):
@@ -419,9 +532,9 @@ def _kf_rsample(loc, scale, low, high, u, grad=True):
 
 
 def _kf_entropy(loc, scale, low, high, _, grad=True):
-    inv, alpha, beta, lz = _fast_standardise(loc, scale, low, high)
-    pa, pb = _fast_p(alpha, beta, lz)
-    apa, bpb = alpha * pa, beta * pb
+    inv, ab, lz = _fast_standardise(loc, scale, low, high)
+    p = _fast_p(ab, lz)
+    (alpha, beta), (pa, pb), (apa, bpb) = ab.unbind(0), p.unbind(0), (ab * p).unbind(0)
     h = torch.log(scale) + lz + 0.5 + (apa - bpb) / 2
     h_a = pa / 2 * (apa - bpb - 1 - alpha * alpha)
     h_b = pb / 2 * (1 + beta * (beta + pb) - apa)
@@ -664,6 +777,17 @@ class Head(nn.Module):
     def sample(self, out: torch.Tensor) -> torch.Tensor:
         return self.dist(out).sample()
 
+    def numpy_sampler(self):
+        """sample() for a rollout, in numpy: returns draw(out, rng), out the actor's numpy output
+        and rng a numpy Generator, drawing from the same distribution as sample(out).
+
+        The parameters are read now and frozen, as they are during a rollout (the trainer's
+        MLP.numpy_forward does the same): at batch 1 torch's per-op overhead (~1.5 us an op here)
+        would be most of the cost of a step.
+        """
+        sigma = self.log_std.detach().exp().numpy()
+        return lambda out, rng: out + sigma * rng.standard_normal(out.shape, dtype=out.dtype)
+
     def env_action(self, sample: torch.Tensor) -> torch.Tensor:
         return sample.clamp(-1.0, 1.0)
 
@@ -751,6 +875,16 @@ class BetaHead(Head):
     def sample(self, out):
         return self.dist(out).sample().clamp(self._EPS, 1 - self._EPS)
 
+    def numpy_sampler(self):
+        n, offset, eps = self.act_dim, self.offset, self._EPS
+
+        def draw(out, rng):
+            conc = np.logaddexp(0.0, out + offset) + 1  # softplus, as in dist()
+            y = rng.beta(conc[..., :n], conc[..., n:]).astype(out.dtype)
+            return y.clip(eps, 1 - eps)
+
+        return draw
+
     def env_action(self, sample):
         return 2 * sample - 1
 
@@ -805,15 +939,19 @@ class TGaussianHead(Head):
     mu = tanh(g) for bounds [-1, 1] (eq. 6's (u - l)/2 (tanh(g) + 1) + l), action drawn
     from TruncatedNormal(mu, sigma, -1, 1) and sent to the env unchanged. Sampling and
     log-prob call TruncatedNormal's fast-path kernels directly (mu is inside the bounds
-    by construction), skipping the Distribution object on the per-step path.
+    by construction), without a Distribution object; log_prob is one autograd node from
+    the actor output and the log-scale (_TanhTruncatedLogProb).
     """
+
+    adjust = None  # (k, d_min) of eq. 8 for the scale-adjusted subclass
 
     def params(self, out):
         mu = torch.tanh(out)
-        return mu, self.sigma_at(mu)
+        return mu, self.sigma_at(mu, self.log_std.exp())
 
-    def sigma_at(self, mu):
-        return self.log_std.exp()
+    def sigma_at(self, mu, sigma):
+        """The scale at location mu, sigma * d(mu) of eq. 7 (d = 1 without adjustment)."""
+        return sigma if self.adjust is None else sigma * discount(mu, -1.0, 1.0, *self.adjust)
 
     def dist(self, out):
         mu, sigma = self.params(out)
@@ -823,9 +961,23 @@ class TGaussianHead(Head):
         mu, sigma = self.params(out)
         return _fast_sample(mu.detach(), sigma.detach(), -1.0, 1.0, torch.rand_like(mu, dtype=torch.float64))
 
+    def numpy_sampler(self):
+        sigma = self.log_std.detach().double().exp().numpy()  # the sampler runs in float64
+        consts = {}  # by out.ndim
+        adjust = self.adjust  # k and d_min were checked at construction: _Discount.value directly
+
+        def draw(out, rng):
+            mu = np.tanh(out, dtype=np.float64)
+            scale = sigma if adjust is None else sigma * _Discount.value(mu, -1.0, 1.0, *adjust)[0]
+            if mu.ndim not in consts:
+                consts[mu.ndim] = _sample_constants(-1.0, 1.0, mu, mu.ndim)
+            x = _inverse_cdf(mu, scale, -1.0, 1.0, rng.random(mu.shape), *consts[mu.ndim])
+            return x.astype(out.dtype)
+
+        return draw
+
     def log_prob(self, out, sample):
-        mu, sigma = self.params(out)
-        return _FastLogProb.apply(mu, sigma, -1.0, 1.0, sample).sum(-1)
+        return _TanhTruncatedLogProb.apply(out, self.log_std, sample, self.adjust)
 
     def env_action(self, sample):
         return sample
@@ -848,9 +1000,7 @@ class SATGaussianHead(TGaussianHead):
         check_discount_args(k, d_min)
         super().__init__(act_dim, sigma_init, k, d_min)
         self.k, self.d_min = k, d_min
-
-    def sigma_at(self, mu):
-        return self.log_std.exp() * discount(mu, -1.0, 1.0, self.k, self.d_min)
+        self.adjust = (float(k), float(d_min))
 
 
 HEADS: dict[str, type[Head]] = {

@@ -313,6 +313,7 @@ def train(args: Args) -> dict:
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)  # the rollout's action noise (numpy, see below)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     torch.set_num_threads(args.torch_threads)
     # Argument validation of torch.distributions costs several ops per call; the heads are tested with it on.
@@ -390,18 +391,18 @@ def train(args: Args) -> dict:
             rollout_start = time.perf_counter()
 
             # ------------------------------------------------------------------ rollout
-            # Only the actor's forward (in numpy, see MLP.numpy_forward) and the head's sample per step;
-            # values and log-probs come batched below.
-            actor = agent.actor.numpy_forward()
+            # Only the actor's forward and the head's sample per step, both in numpy on the parameters
+            # as they are for this rollout (MLP.numpy_forward, Head.numpy_sampler); values and
+            # log-probs come batched below.
+            actor, draw = agent.actor.numpy_forward(), head.numpy_sampler()
             with torch.inference_mode():
                 for step in range(args.num_steps):
                     global_step += args.num_envs
                     obs[step] = next_obs
                     dones[step] = next_done
-                    sample = head.sample(torch.from_numpy(actor(obs[step])))
-                    samples[step] = sample.numpy()
+                    samples[step] = draw(actor(obs[step]), rng)
                     next_obs, reward, terminations, truncations, finished = envs.step(
-                        head.env_action(sample).numpy()
+                        head.env_action(torch.from_numpy(samples[step])).numpy()
                     )
                     # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done = terminated
                     # or truncated, so a time-limit end is not bootstrapped either (V = 0 after it).

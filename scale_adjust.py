@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = ["discount", "check_discount_args"]
@@ -43,7 +44,8 @@ def discount(
     when mu is exactly +-1 (float32 tanh saturates for |x| > ~9).
 
     Args:
-        mu: location, any shape, inside [low, high].
+        mu: location, any shape, inside [low, high]; a tensor, or a numpy array (the
+            trainer's per-step path).
         low: lower action bound l.
         high: upper action bound u.
         k: kurtosis exponent, > 0.
@@ -53,7 +55,7 @@ def discount(
         d with the shape of mu (broadcast with low, high).
     """
     check_discount_args(k, d_min)
-    if torch.is_grad_enabled() and mu.requires_grad:
+    if torch.is_grad_enabled() and getattr(mu, "requires_grad", False):
         return _Discount.apply(mu, low, high, float(k), float(d_min))
     return _Discount.value(mu, low, high, float(k), float(d_min))[0]  # rollout: no autograd node
 
@@ -63,13 +65,15 @@ class _Discount(torch.autograd.Function):
 
     @staticmethod
     def value(mu, low, high, k, d_min):
+        """d and its intermediates, for a torch tensor or a numpy array mu (operators only)."""
         half, centre = (high - low) / 2, (high + low) / 2
-        # in-place chain on fresh tensors: this runs once per env step (batch 1)
         dev = mu if isinstance(centre, float) and centre == 0 else mu - centre
-        r = dev.abs() if isinstance(half, float) and half == 1 else dev.abs() / half
-        r = r.clamp_(max=1.0)
-        y = r.pow(k).neg_().add_(1).clamp_(min=0)
-        return y.pow(1 / k).mul_(1 - d_min).add_(d_min), dev, r, y, half
+        r = abs(dev) if isinstance(half, float) and half == 1 else abs(dev) / half
+        y = 1 - r**k
+        # r > 1 by rounding (or mu outside): d = d_min, as at the bound (np.maximum: the
+        # per-step sampler's numpy arrays, whose clip method is slower)
+        y = np.maximum(y, 0.0) if isinstance(y, np.ndarray) else y.clamp(min=0)
+        return y ** (1 / k) * (1 - d_min) + d_min, dev, r, y, half
 
     @staticmethod
     def forward(ctx, mu, low, high, k, d_min):
@@ -79,12 +83,19 @@ class _Discount(torch.autograd.Function):
         return d
 
     @staticmethod
+    def slope(dev, r, y, half, k, d_min):
+        """d d / d mu from value()'s intermediates.
+
+        It is -(1 - d_min) y^(1/k - 1) r^(k - 1) sign(mu - c) / h, infinite at the bounds
+        (and at the centre for k < 1): there it is evaluated at tiny-clamped y and r.
+        """
+        tiny = torch.finfo(y.dtype).tiny
+        if k == 2:  # the paper's k: y^(-1/2) r sign(mu - c) = (mu - c) / sqrt(y), in fewer ops
+            return dev * y.clamp(min=tiny).rsqrt() * (-(1 - d_min) / half)
+        slope = y.clamp(min=tiny).pow(1 / k - 1) * r.clamp(min=tiny).pow(k - 1)
+        return slope * torch.sign(dev) * (-(1 - d_min) / half)
+
+    @staticmethod
     def backward(ctx, grad):
         dev, r, y = ctx.saved_tensors
-        half, k, d_min = ctx.args
-        tiny = torch.finfo(y.dtype).tiny
-        # d d/d mu = -(1 - d_min) y^(1/k - 1) r^(k - 1) sign(mu - c) / h, infinite at the
-        # bounds (and at the centre for k < 1): evaluated at tiny-clamped y and r there.
-        slope = y.clamp(min=tiny).pow(1 / k - 1) * r.clamp(min=tiny).pow(k - 1)
-        g = grad * slope * torch.sign(dev) * (-(1 - d_min) / half)
-        return g, None, None, None, None
+        return grad * _Discount.slope(dev, r, y, *ctx.args), None, None, None, None

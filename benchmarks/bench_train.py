@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py                  # HalfCheetah-v4, 5 x 2048 steps
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py --iterations 10 --policies gaussian,sa-tgaussian
 
-For each head it runs the real train() for N iterations of 2048 steps (the fastest of --repeats runs,
+For each head it runs the real train() for N iterations of 2048 steps (--repeats rounds over the heads,
 taken in turns) and prints the trainer's steps/s (global_step over the time since the first reset, as
 CleanRL's SPS) and the share of that time spent in the rollout (of which the env's step), and in the
 update (batched pass, GAE, 10 epochs x 32 minibatches). In the same run it times two env-only loops
@@ -61,7 +61,7 @@ def main():
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of num_steps (>= 5)")
     parser.add_argument("--policies", default=",".join(HEADS), help="comma-separated heads")
     parser.add_argument("--env-steps", type=int, default=10_000, help="steps of each env-only loop")
-    parser.add_argument("--repeats", type=int, default=2, help="runs per head; the fastest is reported")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds of runs over the heads")
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -75,41 +75,46 @@ def main():
     envs.close()
 
     made = []
-    real_make_envs = envlib.make_envs
+    real_make_envs = pc.make_envs  # the trainer's own reference (it imports the name from envs)
 
     def timed_make_envs(*a, **kw):
         made.append(TimedEnvs(real_make_envs(*a, **kw)))
         return made[-1]
 
-    envlib.make_envs = timed_make_envs
-    best = {}  # policy -> (sps, shares) of its fastest repeat
+    pc.make_envs = timed_make_envs
+    policies = opts.policies.split(",")
+    runs = {policy: [] for policy in policies}  # policy -> [(sps, shares)] per round
     with tempfile.TemporaryDirectory() as logdir:
-        for _ in range(opts.repeats):  # round robin, so a burst of load elsewhere hits every head alike
-            for policy in opts.policies.split(","):
+        for round_ in range(opts.repeats):
+            # Round robin, in alternating order, so that load from elsewhere (this machine is shared)
+            # hits every head alike; the ratios below are taken within a round.
+            for policy in policies if round_ % 2 == 0 else policies[::-1]:
                 steps = opts.iterations * defaults.num_steps
                 summary = pc.train(pc.Args(env=opts.env, policy=policy, logdir=logdir, total_timesteps=steps))
                 # The trainer's clock (from the first reset), as CleanRL's SPS.
                 train_seconds = summary["global_step"] / summary["sps"]
                 sec = summary["seconds"]
                 shares = [x / train_seconds for x in (sec["rollout"], made[-1].step_seconds, sec["update"])]
-                if summary["sps"] > best.get(policy, (0,))[0]:
-                    best[policy] = (summary["sps"], shares)
-    envlib.make_envs = real_make_envs
-    rows = [(policy, sps, shares) for policy, (sps, shares) in best.items()]
+                runs[policy].append((summary["sps"], shares))
+    pc.make_envs = real_make_envs
 
     threads = os.environ.get("OMP_NUM_THREADS")
     print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per run, "
-          f"best of {opts.repeats} runs per head, "
+          f"{opts.repeats} rounds over the heads, "
           f"torch threads {defaults.torch_threads}, OMP_NUM_THREADS={threads}")  # fmt: skip
     print(f"env-only loop, bare env (gym.make):          {raw_sps:7.0f} steps/s")
     print(f"env-only loop, trainer's wrapped vector env: {wrapped_sps:7.0f} steps/s\n")
-    gaussian = next((sps for policy, sps, _ in rows if policy == "gaussian"), None)
+    print("steps/s and shares: the median round of each head; vs gaussian: the median over rounds of the")
+    print("ratio within a round (with its range)\n")
     print("| head | steps/s | vs gaussian | us/step | rollout | of which env step | update (incl. GAE) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
-    for policy, sps, (rollout, env, update) in rows:
-        ratio = f"{sps / gaussian:.2f}x" if gaussian else "-"
+    for policy in policies:
+        sps, (rollout, env, update) = sorted(runs[policy])[len(runs[policy]) // 2]
+        ratio = "-"
+        if "gaussian" in runs:
+            ratios = sorted(a[0] / b[0] for a, b in zip(runs[policy], runs["gaussian"]))
+            ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
         print(f"| {policy} | {sps} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |")
-
 
 if __name__ == "__main__":
     main()

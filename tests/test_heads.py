@@ -197,3 +197,115 @@ def test_property_random_outputs(name, vals, log_std):
     assert torch.isfinite(lp).all()
     lp.sum().backward()
     assert torch.isfinite(out.grad).all()
+
+
+def _head_params(head, out):
+    """The tensors log_prob is differentiated in: the actor output and the log-scale, if any."""
+    return [out] + ([head.log_std] if hasattr(head, "log_std") else [])
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+@pytest.mark.parametrize("log_std,k", [(-4.0, 3.0), (-0.7, 2.0), (1.0, 1.5)])
+def test_log_prob_gradients_match_central_differences(name, log_std, k):
+    """d log_prob / d (actor output, log-scale) in float64, against central differences. The base
+    outputs put mu at 0, inside, and within 1e-4 of a bound (tanh(5) = 1 - 9e-5), where eq. 8's
+    slope is steep; k (sa-tgaussian's) covers the paper's 2, which has its own branch, and others
+    (k < 1 is left out: d then has a cusp at the centre, where no derivative exists)."""
+    torch.manual_seed(6)
+    head = head64(name, k=k, d_min=0.05)
+    if hasattr(head, "log_std"):
+        with torch.no_grad():
+            head.log_std.copy_(torch.tensor([log_std, log_std + 0.3, log_std - 0.2]))
+    out = outputs(head, torch.tensor([[0.0, 0.5, -2.0], [5.0, -0.3, 1.2]], dtype=torch.float64))
+    out.requires_grad_(True)
+    sample = head.sample(out.detach())
+    params = _head_params(head, out)
+    grads = torch.autograd.grad(head.log_prob(out, sample).sum(), params)
+    h = 1e-6
+    for p, g in zip(params, grads):
+        flat, num = p.data.view(-1), torch.empty(p.numel(), dtype=torch.float64)
+        for i in range(p.numel()):
+            keep = flat[i].item()
+            with torch.no_grad():
+                flat[i] = keep + h
+                up = head.log_prob(out, sample).sum()
+                flat[i] = keep - h
+                dn = head.log_prob(out, sample).sum()
+                flat[i] = keep
+            num[i] = (up - dn) / (2 * h)
+        assert torch.allclose(g.reshape(-1), num, rtol=1e-6, atol=1e-6), (name, g, num)
+
+
+@pytest.mark.parametrize("name", ["tgaussian", "sa-tgaussian"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_truncated_log_prob_equals_its_composition(name, dtype):
+    """The truncated heads' one-node log-prob against the same chain built from the public pieces
+    (tanh, exp, scale_adjust.discount, TruncatedNormal), values and gradients, hard outputs included."""
+    torch.manual_seed(7)
+    head = make_head(name, 4, k=2.0, d_min=0.01).to(dtype)
+    with torch.no_grad():
+        head.log_std.copy_(torch.tensor([-6.0, -1.0, 0.0, 2.0]))
+    out = torch.tensor([[0.0, 0.7, -3.0, 8.0], [12.0, -12.0, 1e-3, -0.2]], dtype=dtype, requires_grad=True)
+    sample = head.sample(out.detach())
+    fused = head.log_prob(out, sample)
+    g_fused = torch.autograd.grad(fused.sum(), [out, head.log_std])
+    mu = torch.tanh(out)
+    sigma = head.log_std.exp() * (discount(mu, k=2.0, d_min=0.01) if name == "sa-tgaussian" else 1.0)
+    from policies import TruncatedNormal
+
+    ref = TruncatedNormal(mu, sigma, -1.0, 1.0).log_prob(sample).sum(-1)
+    g_ref = torch.autograd.grad(ref.sum(), [out, head.log_std])
+    tol = dict(rtol=1e-4, atol=1e-4) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
+    assert torch.allclose(fused, ref, **tol)
+    for a, b in zip(g_fused, g_ref):
+        assert torch.isfinite(a).all() and torch.allclose(a, b, **tol), (a, b)
+
+
+def _ks_reference(name, head, out):
+    """scipy's distribution of the stored sample, per dimension, for outputs `out` (1 x n_outputs)."""
+    o = out[0].double().numpy()
+    if name == "beta":
+        conc = torch.nn.functional.softplus(out[0].double() + head.offset).numpy() + 1
+        return [st.beta(conc[i], conc[ACT + i]) for i in range(ACT)]
+    sigma = head.log_std.detach().double().exp().numpy()
+    if name in ("tgaussian", "sa-tgaussian"):
+        mu = np.tanh(o)
+        if name == "sa-tgaussian":
+            sigma = sigma * discount(torch.tensor(mu)).numpy()
+        return [st.truncnorm((-1 - mu[i]) / sigma[i], (1 - mu[i]) / sigma[i], mu[i], sigma[i]) for i in range(ACT)]
+    return [st.norm(o[i], sigma[i]) for i in range(ACT)]
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_numpy_sampler_draws_the_heads_distribution(name):
+    """The trainer's per-step sampler (numpy, batch of one) draws what sample() draws: KS against
+    scipy per dimension, in float32 as the trainer calls it, with mu near a bound included."""
+    head = make_head(name, ACT)
+    with torch.no_grad():
+        if hasattr(head, "log_std"):
+            head.log_std.copy_(torch.tensor([-2.0, -0.7, 0.3]))
+    out = outputs(head, torch.tensor([[0.0, 2.5, -0.6]]))
+    draw = head.numpy_sampler()
+    rng = np.random.default_rng(8)
+    one = out.numpy().astype(np.float32)
+    x = np.concatenate([draw(one, rng) for _ in range(2000)] + [draw(np.repeat(one, 48000, 0), rng)])
+    assert x.dtype == np.float32 and x.shape == (50000, ACT)
+    for i, ref in enumerate(_ks_reference(name, head, out)):
+        assert st.kstest(x[:, i], ref.cdf).pvalue > 1e-3, (name, i)
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_numpy_sampler_stays_inside_and_finite_at_hard_parameters(name):
+    head = make_head(name, ACT)
+    rng = np.random.default_rng(9)
+    base = torch.tensor([[0.0, 50.0, -50.0], [1e3, -1e3, 9.5], [-9.5, 1e-6, 20.0]])
+    for log_std in (-10.0, -2.0, 0.0, 2.0):
+        if hasattr(head, "log_std"):
+            with torch.no_grad():
+                head.log_std.fill_(log_std)
+        out = outputs(head, base).numpy()
+        x = head.numpy_sampler()(out, rng)
+        act = head.env_action(torch.from_numpy(x))
+        assert np.isfinite(x).all() and ((act >= -1) & (act <= 1)).all(), (name, log_std)
+        if name in ("tgaussian", "sa-tgaussian", "beta"):
+            assert ((x >= -1) & (x <= 1)).all() if name != "beta" else ((x > 0) & (x < 1)).all()

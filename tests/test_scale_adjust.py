@@ -86,6 +86,13 @@ def test_gradient_matches_analytic_inside():
     m = mu.detach().numpy()
     ref = -(1 - d_min) * m / np.sqrt(1 - m ** 2)  # d/dmu of sqrt(1 - mu^2)
     assert np.allclose(mu.grad.numpy(), ref, rtol=1e-10)
+    # other k take the general branch: against central differences
+    for k in (0.5, 3.0, 7.0):
+        mu.grad = None
+        discount(mu, k=k, d_min=d_min).sum().backward()
+        h = 1e-6
+        num = (discount(mu.detach() + h, k=k, d_min=d_min) - discount(mu.detach() - h, k=k, d_min=d_min)) / (2 * h)
+        assert torch.allclose(mu.grad, num, rtol=1e-7), k
 
 
 @pytest.mark.parametrize("k,d_min", [(0.0, 0.01), (-1.0, 0.01), (2.0, 0.0), (2.0, -0.1)])
@@ -103,3 +110,11 @@ def test_property_random(mu, k, d_min):
     assert math.isfinite(d.item()) and math.isfinite(x.grad.item())
     assert min(d_min, 1) - 1e-12 <= d.item() <= max(d_min, 1) + 1e-12
     assert d.item() == pytest.approx(slow_discount(mu, -1.0, 1.0, k, d_min), abs=1e-12)
+
+
+def test_numpy_input_gives_the_tensor_value():
+    """The trainer's per-step sampler evaluates eq. 8 on numpy arrays: the same numbers as on tensors."""
+    mu = np.linspace(-1, 1, 101)
+    for k, d_min in ((2.0, 0.01), (0.5, 0.2), (7.0, 2.0)):
+        ref = discount(torch.from_numpy(mu), k=k, d_min=d_min).numpy()
+        assert np.allclose(discount(mu, k=k, d_min=d_min), ref, rtol=1e-14, atol=0)  # pow may differ by an ulp
