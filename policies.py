@@ -20,13 +20,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.special
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.distributions import Beta, Distribution, Normal, constraints
 from torch.distributions.utils import broadcast_all
 
+from array_ops import ops, stacked
 from scale_adjust import _Discount, check_discount_args, discount
 
 __all__ = [
@@ -319,114 +319,58 @@ def _k_rsample(loc, scale, low, high, u, grad=True):
 # policies) alpha <= 0 <= beta: Z = (erf(beta/sqrt2) - erf(alpha/sqrt2))/2 is a sum of two
 # terms of one sign, nothing is in a tail, and the textbook forms are exact in the input's
 # own dtype. At PPO's sizes (a minibatch of 64 x 6, a step of 1 x 6) the cost is per op, not
-# per number, so these kernels use few ops: alpha and beta travel stacked as one (2, ...)
-# array, and constants are cached 0-dim tensors, since an op with a Python scalar costs
-# twice one with a tensor here (torch 2.13 converts the scalar to a tensor on every call).
+# per number, so these kernels use few ops (alpha and beta travel stacked as one (2, ...)
+# array), and they are written once for torch tensors and numpy arrays (array_ops): the heads
+# run them in numpy on the CPU.
 
 _LOG_Z_SHIFT = _LOG_SQRT_2PI - math.log(2)  # log Z + log sqrt(2 pi) = log(erf_b - erf_a) + this
-
-
-class _TorchOps:
-    """What the fast kernels need, for torch tensors (any device)."""
-
-    erfc, ndtri, minimum, copysign, clip = (torch.special.erfc, torch.special.ndtri, torch.minimum,
-                                            torch.copysign, torch.clamp)
-
-    @staticmethod
-    def convert(x, dtype):
-        return x.to(dtype)
-
-    @staticmethod
-    def stack(values, like):
-        return torch.stack(torch.broadcast_tensors(
-            *(torch.as_tensor(v, dtype=like.dtype, device=like.device) for v in values)))
-
-
-class _NumpyOps:
-    """The same for numpy arrays (the trainer's per-step path), with scipy.special."""
-
-    erfc, ndtri, minimum, copysign = scipy.special.erfc, scipy.special.ndtri, np.minimum, np.copysign
-
-    @staticmethod
-    def clip(x, low, high):
-        return np.minimum(np.maximum(x, low), high)  # np.clip costs 4x as much on 6 numbers
-
-    @staticmethod
-    def convert(x, dtype):
-        return x.astype(dtype, copy=False)
-
-    @staticmethod
-    def stack(values, like):
-        return np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=like.dtype) for v in values)))
-
-
-_CACHE: dict = {}  # constants, by value, dtype, device and shape; built on first use
-
-
-def _stacked(values, like, nd, axis=0):
-    """Stack of `values` (floats or arrays) as an array like `like` (torch or numpy, its dtype
-    and device), shaped to broadcast along `axis` against nd-dim arrays; for floats, cached."""
-    floats = all(type(v) is float for v in values)
-    key = (values, like.dtype, getattr(like, "device", None), nd, axis)
-    if floats and key in _CACHE:
-        return _CACHE[key]
-    out = (_NumpyOps if isinstance(like, np.ndarray) else _TorchOps).stack(values, like)
-    lead = (1,) * axis + (len(values),)
-    out = out.reshape(lead + (1,) * (nd + len(lead) - axis - out.ndim) + tuple(out.shape[1:]))
-    if floats:
-        _CACHE[key] = out
-    return out
-
-
-def _c(value: float, like: torch.Tensor) -> torch.Tensor:
-    """A cached 0-dim tensor of value with like's dtype and device."""
-    key = (value, like.dtype, like.device)
-    if key not in _CACHE:
-        _CACHE[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
-    return _CACHE[key]
-
-
-_FLOOR = {dtype: math.log(torch.finfo(dtype).tiny) + 1 for dtype in (torch.float16, torch.bfloat16,
-                                                                         torch.float32, torch.float64)}
+_FLOOR: dict = {}  # by dtype: log of the smallest normal number, + 1
 
 
 def _fast_floor(like):
-    return _c(_FLOOR[like.dtype], like)  # exp() of it stays a normal number
+    """A floor for exp()'s argument that keeps its result a normal number (denormals are slow)."""
+    if like.dtype not in _FLOOR:
+        _FLOOR[like.dtype] = math.log(ops(like).tiny(like.dtype)) + 1
+    return ops(like).const(_FLOOR[like.dtype], like)
 
 
 def _fast_standardise(loc, scale, low, high):
     """1/sigma, (alpha, beta) stacked, and log(sqrt(2 pi) Z), the normaliser with the density's
     constant."""
-    inv = scale.reciprocal()
-    ab = (_stacked((low, high), loc, max(loc.ndim, scale.ndim)) - loc) * inv
-    e_a, e_b = torch.erf(ab * _c(1 / _SQRT2, loc)).unbind(0)
-    return inv, ab, torch.log(e_b - e_a) + _c(_LOG_Z_SHIFT, loc)
+    xp = ops(loc)
+    inv = xp.reciprocal(scale)
+    ab = (stacked((low, high), loc, max(loc.ndim, scale.ndim)) - loc) * inv
+    e_a, e_b = xp.erf(ab * xp.const(1 / _SQRT2, loc))
+    return inv, ab, xp.log(e_b - e_a) + xp.const(_LOG_Z_SHIFT, loc)
 
 
 def _fast_p(ab, lz):
     """(P_a, P_b) = (phi(alpha), phi(beta)) / Z, stacked."""
-    return torch.exp(torch.addcmul(-lz, ab, ab, value=-0.5).clamp_(min=_fast_floor(ab)))
+    xp = ops(ab)
+    return xp.exp(xp.clamp_min(xp.addcmul(-lz, ab, ab, value=-0.5), _fast_floor(ab)))
 
 
 def _fast_log_prob(loc, sigma, low, high, x):
     """log_prob on the fast path, and what its derivatives need (see _fast_log_prob_grads)."""
+    xp = ops(loc)
     inv, ab, lz = _fast_standardise(loc, sigma, low, high)
     xi = (x - loc) * inv
-    lp = torch.addcmul(lz + torch.log(sigma), xi, xi, value=0.5).neg_()
-    inside = (x >= _c(low, x) if type(low) is float else x >= low) & (
-        x <= _c(high, x) if type(high) is float else x <= high)
-    return torch.where(inside, lp, _c(-math.inf, lp)), (inv, ab, lz, xi, inside)
+    lp = -xp.addcmul(lz + xp.log(sigma), xi, xi, value=0.5)
+    inside = (x >= xp.const(low, x) if type(low) is float else x >= low) & (
+        x <= xp.const(high, x) if type(high) is float else x <= high)
+    return xp.where(inside, lp, xp.const(-math.inf, lp)), (inv, ab, lz, xi, inside)
 
 
 def _fast_log_prob_grads(grad, inv, ab, lz, xi, inside):
     """grad times d log_prob / d (loc, sigma), and grad / sigma (d/dx = -that * xi)."""
+    xp = ops(ab)
     p = _fast_p(ab, lz)
-    p_a, p_b = p.unbind(0)
-    ap_a, bp_b = (ab * p).unbind(0)
+    p_a, p_b = p
+    ap_a, bp_b = ab * p
     g = grad * inv * inside
     # d/dloc = (xi + P_b - P_a)/sigma; d/dsigma = (xi^2 - 1 + beta P_b - alpha P_a)/sigma
     g_loc = g * (xi + p_b - p_a)
-    g_sigma = g * (torch.addcmul(bp_b - ap_a, xi, xi) - _c(1.0, xi))
+    g_sigma = g * (xp.addcmul(bp_b - ap_a, xi, xi) - xp.const(1.0, xi))
     return g_loc, g_sigma, g
 
 
@@ -453,37 +397,45 @@ class _TanhTruncatedLogProb(torch.autograd.Function):
 
     mu = tanh(out) (eq. 6 on [-1, 1]) and sigma = exp(log_std) * d(mu), with d of eq. 8 for
     adjust = (k, d_min) (eq. 7) or d = 1 for adjust = None; then TruncatedNormal(mu, sigma,
-    -1, 1).log_prob(x). At a minibatch of 64 x 6 the cost is per op and per autograd node,
-    so the chain is one node. x (the stored sample) gets no gradient.
+    -1, 1).log_prob(x). At a minibatch of 64 x 6 the cost is per op, so the chain is one
+    node, computed in numpy for CPU tensors (a third of torch's cost per op there, see
+    array_ops). x (the stored sample) gets no gradient.
     """
+
+    numpy_on_cpu = True  # the torch path (other devices) is tested on the CPU by turning this off
 
     @staticmethod
     def forward(ctx, out, log_std, x, adjust):
-        mu, sigma = torch.tanh(out), log_std.exp()
-        saved = (mu, sigma)
+        numpy = out.device.type == "cpu" and _TanhTruncatedLogProb.numpy_on_cpu
+        if numpy:
+            out, log_std, x = out.detach().numpy(), log_std.detach().numpy(), x.detach().numpy()
+        xp = ops(out)
+        mu, sigma0 = xp.tanh(out), xp.exp(log_std)
+        sigma, chain = sigma0, None
         if adjust is not None:
             d, dev, r, y, half = _Discount.value(mu, -1.0, 1.0, *adjust)
-            saved += (d, dev, r, y)
-            ctx.adjust = (half,) + adjust
-            sigma = sigma * d
+            sigma, chain = sigma0 * d, (d, (dev, r, y, half) + adjust)
         lp, parts = _fast_log_prob(mu, sigma, -1.0, 1.0, x)
-        ctx.save_for_backward(*saved, *parts)
-        ctx.log_std_shape = log_std.shape
-        return lp.sum(-1)
+        ctx.numpy, ctx.saved = numpy, (mu, sigma0, chain, parts)  # not tensors: as attributes
+        lp = lp.sum(-1)
+        return torch.from_numpy(lp) if numpy else lp
 
     @staticmethod
     def backward(ctx, grad):
-        saved = ctx.saved_tensors
-        mu, sigma0 = saved[:2]
-        adjusted = ctx.adjust if len(saved) > 7 else None
-        d, dev, r, y = saved[2:6] if adjusted else (None,) * 4
-        g_mu, g_sigma, _ = _fast_log_prob_grads(grad.unsqueeze(-1), *saved[-5:])
-        if adjusted:  # sigma = sigma0 * d(mu): the chain rule through eq. 8 as well
-            g_mu = torch.addcmul(g_mu, g_sigma * sigma0, _Discount.slope(dev, r, y, *adjusted))
+        mu, sigma0, chain, parts = ctx.saved
+        xp = ops(mu)
+        if ctx.numpy:
+            grad = grad.detach().numpy()
+        g_mu, g_sigma, _ = _fast_log_prob_grads(grad[..., None], *parts)
+        if chain is not None:  # sigma = sigma0 * d(mu): the chain rule through eq. 8 as well
+            d, slope_args = chain
+            g_mu = g_mu + g_sigma * sigma0 * _Discount.slope(*slope_args)
             g_sigma = g_sigma * d
         # d mu / d out = 1 - mu^2; d sigma / d log_std = sigma (sigma0 * d, d constant in log_std)
-        g_out = g_mu * torch.addcmul(_c(1.0, mu), mu, mu, value=-1)
-        g_log_std = (g_sigma * sigma0).sum_to_size(ctx.log_std_shape)
+        g_out = g_mu * xp.addcmul(xp.const(1.0, mu), mu, mu, value=-1)
+        g_log_std = (g_sigma * sigma0).reshape(-1, sigma0.shape[-1]).sum(0).reshape(sigma0.shape)
+        if ctx.numpy:
+            g_out, g_log_std = torch.from_numpy(g_out), torch.from_numpy(g_log_std)
         return g_out, g_log_std, None, None
 
 
@@ -501,12 +453,12 @@ def _fast_sample(loc, scale, low, high, u):
 
 def _sample_constants(low, high, like, nd):
     """_inverse_cdf's bounds (on axis 0) and erfc signs (on axis 1) for nd-dim parameters."""
-    return _stacked((low, high), like, nd + 1), _stacked((1 / _SQRT2, -1 / _SQRT2), like, nd, axis=1)
+    return stacked((low, high), like, nd + 1), stacked((1 / _SQRT2, -1 / _SQRT2), like, nd, axis=1)
 
 
 def _inverse_cdf(loc, scale, low, high, u, bounds, signs):
     """_fast_sample's arithmetic, given its constants (the trainer's per-step sampler keeps them)."""
-    xp = _NumpyOps if isinstance(loc, np.ndarray) else _TorchOps
+    xp = ops(loc)
     dtype = loc.dtype
     loc, scale = xp.convert(loc, u.dtype), xp.convert(scale, u.dtype)  # u is float64
     # e[i] = erfc((+x_i, -x_i)/sqrt2) = 2 (Phi_c, Phi)(x_i) for x_0 = alpha, x_1 = beta

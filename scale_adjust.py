@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
+
+from array_ops import ops
 
 __all__ = ["discount", "check_discount_args"]
 
@@ -65,14 +66,12 @@ class _Discount(torch.autograd.Function):
 
     @staticmethod
     def value(mu, low, high, k, d_min):
-        """d and its intermediates, for a torch tensor or a numpy array mu (operators only)."""
+        """d and its intermediates, for a torch tensor or a numpy array mu."""
         half, centre = (high - low) / 2, (high + low) / 2
         dev = mu if isinstance(centre, float) and centre == 0 else mu - centre
         r = abs(dev) if isinstance(half, float) and half == 1 else abs(dev) / half
-        y = 1 - r**k
-        # r > 1 by rounding (or mu outside): d = d_min, as at the bound (np.maximum: the
-        # per-step sampler's numpy arrays, whose clip method is slower)
-        y = np.maximum(y, 0.0) if isinstance(y, np.ndarray) else y.clamp(min=0)
+        # r > 1 by rounding (or mu outside): d = d_min, as at the bound
+        y = ops(r).clamp_min(1 - r**k, 0.0)
         return y ** (1 / k) * (1 - d_min) + d_min, dev, r, y, half
 
     @staticmethod
@@ -84,16 +83,17 @@ class _Discount(torch.autograd.Function):
 
     @staticmethod
     def slope(dev, r, y, half, k, d_min):
-        """d d / d mu from value()'s intermediates.
+        """d d / d mu from value()'s intermediates (tensors or numpy arrays).
 
         It is -(1 - d_min) y^(1/k - 1) r^(k - 1) sign(mu - c) / h, infinite at the bounds
         (and at the centre for k < 1): there it is evaluated at tiny-clamped y and r.
         """
-        tiny = torch.finfo(y.dtype).tiny
+        xp = ops(y)
+        tiny = xp.tiny(y.dtype)
         if k == 2:  # the paper's k: y^(-1/2) r sign(mu - c) = (mu - c) / sqrt(y), in fewer ops
-            return dev * y.clamp(min=tiny).rsqrt() * (-(1 - d_min) / half)
-        slope = y.clamp(min=tiny).pow(1 / k - 1) * r.clamp(min=tiny).pow(k - 1)
-        return slope * torch.sign(dev) * (-(1 - d_min) / half)
+            return dev / xp.sqrt(xp.clamp_min(y, tiny)) * (-(1 - d_min) / half)
+        slope = xp.clamp_min(y, tiny) ** (1 / k - 1) * xp.clamp_min(r, tiny) ** (k - 1)
+        return slope * xp.sign(dev) * (-(1 - d_min) / half)
 
     @staticmethod
     def backward(ctx, grad):

@@ -3,19 +3,23 @@
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py                  # HalfCheetah-v4, 5 x 2048 steps
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py --iterations 10 --policies gaussian,sa-tgaussian
 
-For each head it runs the real train() for N iterations of 2048 steps (--repeats rounds over the heads,
-taken in turns) and prints the trainer's steps/s (global_step over the time since the first reset, as
-CleanRL's SPS) and the share of that time spent in the rollout (of which the env's step), and in the
-update (batched pass, GAE, 10 epochs x 32 minibatches). In the same run it times two env-only loops
-with random actions, the yardsticks: the bare env (gym.make) and the trainer's wrapped vector env
-(normalisation wrappers, same-step autoreset), so a reader can see how close the trainer is to
-stepping the env alone.
+For each head it runs the real train() for N iterations of 2048 steps and prints its steps/s and the
+share of its time spent in the rollout (of which the env's step) and in the update (batched pass, GAE,
+10 epochs x 32 minibatches). The heads' trainings take turns an iteration at a time (each in a thread
+of its own, only one running at any moment), so that load from elsewhere on this shared machine falls
+on all heads alike: steps/s is steps over the time inside the trainer's iterations (rollout + update,
+as its summary.json reports them), not the wall clock, which includes the other heads' turns. This is
+repeated --repeats times; the ratio to gaussian is the median over repeats (with its range). In the
+same run it times two env-only loops with random actions, the yardsticks: the bare env (gym.make) and
+the trainer's wrapped vector env (normalisation wrappers, same-step autoreset), so a reader can see how
+close the trainer is to stepping the env alone.
 """
 
 import argparse
 import os
 import sys
 import tempfile
+import threading
 import time
 
 import numpy as np
@@ -61,7 +65,7 @@ def main():
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of num_steps (>= 5)")
     parser.add_argument("--policies", default=",".join(HEADS), help="comma-separated heads")
     parser.add_argument("--env-steps", type=int, default=10_000, help="steps of each env-only loop")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds of runs over the heads")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of all heads")
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -74,47 +78,110 @@ def main():
     wrapped_sps = env_loop_sps(envs, opts.env_steps, (1,) + envs.single_action_space.shape, vector=True)
     envs.close()
 
-    made = []
-    real_make_envs = pc.make_envs  # the trainer's own reference (it imports the name from envs)
-
-    def timed_make_envs(*a, **kw):
-        made.append(TimedEnvs(real_make_envs(*a, **kw)))
-        return made[-1]
-
-    pc.make_envs = timed_make_envs
     policies = opts.policies.split(",")
-    runs = {policy: [] for policy in policies}  # policy -> [(sps, shares)] per round
-    with tempfile.TemporaryDirectory() as logdir:
-        for round_ in range(opts.repeats):
-            # Round robin, in alternating order, so that load from elsewhere (this machine is shared)
-            # hits every head alike; the ratios below are taken within a round.
-            for policy in policies if round_ % 2 == 0 else policies[::-1]:
-                steps = opts.iterations * defaults.num_steps
-                summary = pc.train(pc.Args(env=opts.env, policy=policy, logdir=logdir, total_timesteps=steps))
-                # The trainer's clock (from the first reset), as CleanRL's SPS.
-                train_seconds = summary["global_step"] / summary["sps"]
-                sec = summary["seconds"]
-                shares = [x / train_seconds for x in (sec["rollout"], made[-1].step_seconds, sec["update"])]
-                runs[policy].append((summary["sps"], shares))
-    pc.make_envs = real_make_envs
+    assert defaults.anneal_lr, "the turns are taken where the trainer sets the annealed learning rate"
+    results = []  # per repeat: policy -> (steps/s, shares)
+    real_make_envs, real_adam = pc.make_envs, pc.FlatAdam
+    try:
+        for _ in range(opts.repeats):
+            results.append(interleaved_run(opts, policies, real_make_envs, real_adam))
+    finally:
+        pc.make_envs, pc.FlatAdam = real_make_envs, real_adam
 
     threads = os.environ.get("OMP_NUM_THREADS")
-    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per run, "
-          f"{opts.repeats} rounds over the heads, "
+    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per head and repeat, "
+          f"heads taking turns an iteration at a time, {opts.repeats} repeats, "
           f"torch threads {defaults.torch_threads}, OMP_NUM_THREADS={threads}")  # fmt: skip
     print(f"env-only loop, bare env (gym.make):          {raw_sps:7.0f} steps/s")
     print(f"env-only loop, trainer's wrapped vector env: {wrapped_sps:7.0f} steps/s\n")
-    print("steps/s and shares: the median round of each head; vs gaussian: the median over rounds of the")
-    print("ratio within a round (with its range)\n")
+    print("steps/s and shares: the median repeat of each head; vs gaussian: the median over repeats of the")
+    print("ratio within a repeat (with its range)\n")
     print("| head | steps/s | vs gaussian | us/step | rollout | of which env step | update (incl. GAE) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for policy in policies:
-        sps, (rollout, env, update) = sorted(runs[policy])[len(runs[policy]) // 2]
+        runs = [r[policy] for r in results]
+        sps, (rollout, env, update) = sorted(runs)[len(runs) // 2]
         ratio = "-"
-        if "gaussian" in runs:
-            ratios = sorted(a[0] / b[0] for a, b in zip(runs[policy], runs["gaussian"]))
+        if "gaussian" in policies:
+            ratios = sorted(r[policy][0] / r["gaussian"][0] for r in results)
             ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
-        print(f"| {policy} | {sps} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |")
+        print(f"| {policy} | {sps:.0f} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |")
+
+
+class Turns:
+    """Round-robin turns between threads, one PPO iteration each: a thread calls take(name) at the
+    start of each of its iterations (which hands the turn on after its first) and leave(name) when done."""
+
+    def __init__(self, names):
+        self.active, self.current, self.started = list(names), names[0], set()
+        self.cond = threading.Condition()
+
+    def _hand_on(self, name):
+        self.current = self.active[(self.active.index(name) + 1) % len(self.active)]
+        self.cond.notify_all()
+
+    def take(self, name):
+        with self.cond:
+            if name in self.started:
+                self._hand_on(name)
+            self.started.add(name)
+            self.cond.wait_for(lambda: self.current == name)
+
+    def leave(self, name):
+        with self.cond:
+            if self.current == name and len(self.active) > 1:
+                self._hand_on(name)
+            self.active.remove(name)
+            self.cond.notify_all()
+
+
+def interleaved_run(opts, policies, real_make_envs, real_adam) -> dict:
+    """One training per head, taking turns; policy -> (steps/s, (rollout, env, update) shares)."""
+    turns = Turns(policies)
+    timed = {}  # policy -> its TimedEnvs
+
+    def timed_make_envs(*a, **kw):
+        timed[threading.current_thread().name] = TimedEnvs(real_make_envs(*a, **kw))
+        return timed[threading.current_thread().name]
+
+    class TurnTakingAdam(real_adam):
+        """The trainer sets the annealed rate first thing in each iteration: the turn is taken there."""
+
+        @property
+        def lr(self):
+            return self._lr
+
+        @lr.setter
+        def lr(self, value):
+            if hasattr(self, "_lr"):  # not in __init__
+                turns.take(threading.current_thread().name)
+            self._lr = value
+
+    pc.make_envs, pc.FlatAdam = timed_make_envs, TurnTakingAdam
+    summaries = {}
+    with tempfile.TemporaryDirectory() as logdir:
+
+        def run(policy):
+            try:
+                steps = opts.iterations * pc.Args().num_steps
+                summaries[policy] = pc.train(
+                    pc.Args(env=opts.env, policy=policy, logdir=logdir, total_timesteps=steps)
+                )
+            finally:
+                turns.leave(policy)
+
+        workers = [threading.Thread(target=run, args=(p,), name=p) for p in policies]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+    out = {}
+    for policy in policies:
+        sec = summaries[policy]["seconds"]
+        busy = sec["rollout"] + sec["update"]
+        shares = (sec["rollout"] / busy, timed[policy].step_seconds / busy, sec["update"] / busy)
+        out[policy] = (summaries[policy]["global_step"] / busy, shares)
+    return out
 
 if __name__ == "__main__":
     main()

@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from policies import HEADS, BetaHead, _log_ndtr, make_head
+from policies import HEADS, BetaHead, _log_ndtr, _TanhTruncatedLogProb, make_head
 from scale_adjust import discount
 
 ACT = 3
@@ -238,9 +238,12 @@ def test_log_prob_gradients_match_central_differences(name, log_std, k):
 
 @pytest.mark.parametrize("name", ["tgaussian", "sa-tgaussian"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_fused_truncated_log_prob_equals_its_composition(name, dtype):
+@pytest.mark.parametrize("numpy_on_cpu", [True, False])
+def test_fused_truncated_log_prob_equals_its_composition(name, dtype, numpy_on_cpu, monkeypatch):
     """The truncated heads' one-node log-prob against the same chain built from the public pieces
-    (tanh, exp, scale_adjust.discount, TruncatedNormal), values and gradients, hard outputs included."""
+    (tanh, exp, scale_adjust.discount, TruncatedNormal), values and gradients, hard outputs included;
+    both in numpy (the CPU path) and in torch (the path on other devices)."""
+    monkeypatch.setattr(_TanhTruncatedLogProb, "numpy_on_cpu", numpy_on_cpu)
     torch.manual_seed(7)
     head = make_head(name, 4, k=2.0, d_min=0.01).to(dtype)
     with torch.no_grad():
