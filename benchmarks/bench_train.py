@@ -5,14 +5,15 @@
 
 For each head it runs the real train() for N iterations of 2048 steps and prints its steps/s and the
 share of its time spent in the rollout (of which the env's step) and in the update (batched pass, GAE,
-10 epochs x 32 minibatches). The heads' trainings take turns an iteration at a time (each in a thread
-of its own, only one running at any moment), so that load from elsewhere on this shared machine falls
-on all heads alike: steps/s is steps over the time inside the trainer's iterations (rollout + update,
-as its summary.json reports them), not the wall clock, which includes the other heads' turns. This is
-repeated --repeats times; the ratio to gaussian is the median over repeats (with its range). In the
-same run it times two env-only loops with random actions, the yardsticks: the bare env (gym.make) and
-the trainer's wrapped vector env (normalisation wrappers, same-step autoreset), so a reader can see how
-close the trainer is to stepping the env alone.
+10 epochs x 32 minibatches). Each head's training takes turns with a gaussian one, an iteration at a
+time (each in a thread of its own, only one running at any moment), so that load from elsewhere on
+this shared machine falls on both alike: steps/s is steps over the time inside the trainer's
+iterations (rollout + update, as its summary.json reports them), not the wall clock, which includes
+the other's turns. This is repeated --repeats times; the ratio to gaussian is the median over
+repeats of the ratio within a pair (with its range). In the same run it times two env-only loops with
+random actions, the yardsticks: the bare env (gym.make) and the trainer's wrapped vector env
+(normalisation wrappers, same-step autoreset), so a reader can see how close the trainer is to
+stepping the env alone.
 """
 
 import argparse
@@ -65,7 +66,7 @@ def main():
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of num_steps (>= 5)")
     parser.add_argument("--policies", default=",".join(HEADS), help="comma-separated heads")
     parser.add_argument("--env-steps", type=int, default=10_000, help="steps of each env-only loop")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of all heads")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of each head with gaussian")
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -80,31 +81,36 @@ def main():
 
     policies = opts.policies.split(",")
     assert defaults.anneal_lr, "the turns are taken where the trainer sets the annealed learning rate"
-    results = []  # per repeat: policy -> (steps/s, shares)
+    # Each head trains in turns with gaussian alone, a pair at a time: with more heads in the rotation,
+    # each head's own code (scipy.special for the truncated heads) would be evicted from the CPU caches
+    # by the others' between two of its iterations, which a training that runs alone does not see.
+    others = [p for p in policies if p != "gaussian"] or policies
+    runs = {p: [] for p in policies}  # policy -> [(steps/s, shares, ratio to gaussian in its pair)]
     real_make_envs, real_adam = pc.make_envs, pc.FlatAdam
     try:
         for _ in range(opts.repeats):
-            results.append(interleaved_run(opts, policies, real_make_envs, real_adam))
+            for policy in others:
+                pair = ["gaussian", policy] if "gaussian" in policies and policy != "gaussian" else [policy]
+                result = interleaved_run(opts, pair, real_make_envs, real_adam)
+                for p in pair:
+                    runs[p].append(result[p] + (result[p][0] / result[pair[0]][0],))
     finally:
         pc.make_envs, pc.FlatAdam = real_make_envs, real_adam
 
     threads = os.environ.get("OMP_NUM_THREADS")
-    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per head and repeat, "
-          f"heads taking turns an iteration at a time, {opts.repeats} repeats, "
+    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per head and run, "
+          f"each head taking turns with gaussian an iteration at a time, {opts.repeats} repeats, "
           f"torch threads {defaults.torch_threads}, OMP_NUM_THREADS={threads}")  # fmt: skip
     print(f"env-only loop, bare env (gym.make):          {raw_sps:7.0f} steps/s")
     print(f"env-only loop, trainer's wrapped vector env: {wrapped_sps:7.0f} steps/s\n")
-    print("steps/s and shares: the median repeat of each head; vs gaussian: the median over repeats of the")
-    print("ratio within a repeat (with its range)\n")
+    print("steps/s and shares: each head's median run; vs gaussian: the median over repeats of the ratio")
+    print("to the gaussian run it took turns with (with its range)\n")
     print("| head | steps/s | vs gaussian | us/step | rollout | of which env step | update (incl. GAE) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for policy in policies:
-        runs = [r[policy] for r in results]
-        sps, (rollout, env, update) = sorted(runs)[len(runs) // 2]
-        ratio = "-"
-        if "gaussian" in policies:
-            ratios = sorted(r[policy][0] / r["gaussian"][0] for r in results)
-            ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
+        sps, (rollout, env, update), _ = sorted(runs[policy])[len(runs[policy]) // 2]
+        ratios = sorted(r[2] for r in runs[policy])
+        ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
         print(f"| {policy} | {sps:.0f} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |")
 
 
