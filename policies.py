@@ -24,6 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.distributions import Beta, Distribution, Normal, constraints
+from torch.autograd.function import once_differentiable
 from torch.distributions.utils import broadcast_all
 
 from array_ops import ops, stacked
@@ -199,6 +200,7 @@ class _Kernel(torch.autograd.Function):
         return out.to(dtype)
 
     @staticmethod
+    @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         d_loc, d_scale, d_value = ctx.saved_tensors
         s_loc, s_scale, s_value = ctx.shapes
@@ -385,6 +387,7 @@ class _FastLogProb(torch.autograd.Function):
         return lp
 
     @staticmethod
+    @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         g_loc, g_scale, g = _fast_log_prob_grads(grad, *ctx.saved_tensors)
         s_loc, s_scale, s_x = ctx.shapes
@@ -421,6 +424,7 @@ class _TanhTruncatedLogProb(torch.autograd.Function):
         return torch.from_numpy(lp) if numpy else lp
 
     @staticmethod
+    @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         mu, sigma0, chain, parts = ctx.saved
         xp = ops(mu)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from array_ops import ops
 
@@ -96,6 +97,7 @@ class _Discount(torch.autograd.Function):
         return slope * xp.sign(dev) * (-(1 - d_min) / half)
 
     @staticmethod
+    @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         dev, r, y = ctx.saved_tensors
         return grad * _Discount.slope(dev, r, y, *ctx.args), None, None, None, None

@@ -312,3 +312,16 @@ def test_numpy_sampler_stays_inside_and_finite_at_hard_parameters(name):
         assert np.isfinite(x).all() and ((act >= -1) & (act <= 1)).all(), (name, log_std)
         if name in ("tgaussian", "sa-tgaussian", "beta"):
             assert ((x >= -1) & (x <= 1)).all() if name != "beta" else ((x > 0) & (x < 1)).all()
+
+
+@pytest.mark.parametrize("name", ["tgaussian", "sa-tgaussian"])
+@pytest.mark.parametrize("numpy_on_cpu", [True, False])
+def test_second_derivatives_refuse_rather_than_mislead(name, numpy_on_cpu, monkeypatch):
+    """The closed-form backward has no graph of its own: a second derivative must fail loudly,
+    not come out silently wrong."""
+    monkeypatch.setattr(_TanhTruncatedLogProb, "numpy_on_cpu", numpy_on_cpu)
+    head = make_head(name, ACT)
+    out = torch.zeros(2, ACT, requires_grad=True)
+    (g,) = torch.autograd.grad(head.log_prob(out, head.sample(out.detach())).sum(), out, create_graph=True)
+    with pytest.raises(RuntimeError, match="does not require grad|once_differentiable"):
+        torch.autograd.grad(g.sum(), out)
