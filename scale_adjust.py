@@ -91,8 +91,8 @@ class _Discount(torch.autograd.Function):
         """
         xp = ops(y)
         tiny = xp.tiny(y.dtype)
-        if k == 2:  # the paper's k: y^(-1/2) r sign(mu - c) = (mu - c) / sqrt(y), in fewer ops
-            return dev / xp.sqrt(xp.clamp_min(y, tiny)) * (-(1 - d_min) / half)
+        if k == 2:  # the paper's k: y^(-1/2) r sign(mu - c), in fewer ops
+            return xp.copysign(r, dev) / xp.sqrt(xp.clamp_min(y, tiny)) * (-(1 - d_min) / half)
         slope = xp.clamp_min(y, tiny) ** (1 / k - 1) * xp.clamp_min(r, tiny) ** (k - 1)
         return slope * xp.sign(dev) * (-(1 - d_min) / half)
 

@@ -86,13 +86,16 @@ def test_gradient_matches_analytic_inside():
     m = mu.detach().numpy()
     ref = -(1 - d_min) * m / np.sqrt(1 - m ** 2)  # d/dmu of sqrt(1 - mu^2)
     assert np.allclose(mu.grad.numpy(), ref, rtol=1e-10)
-    # other k take the general branch: against central differences
-    for k in (0.5, 3.0, 7.0):
-        mu.grad = None
-        discount(mu, k=k, d_min=d_min).sum().backward()
-        h = 1e-6
-        num = (discount(mu.detach() + h, k=k, d_min=d_min) - discount(mu.detach() - h, k=k, d_min=d_min)) / (2 * h)
-        assert torch.allclose(mu.grad, num, rtol=1e-7), k
+    # other k take the general branch, and other bounds scale both: against central differences
+    h = 1e-6
+    for k in (0.5, 2.0, 3.0, 7.0):
+        for low, high in ((-1.0, 1.0), (0.0, 4.0)):
+            x = (mu.detach() + 1) * (high - low) / 2 + low  # the same points, inside [low, high]
+            x.requires_grad_(True)
+            discount(x, low, high, k=k, d_min=d_min).sum().backward()
+            num = (discount(x.detach() + h, low, high, k=k, d_min=d_min)
+                   - discount(x.detach() - h, low, high, k=k, d_min=d_min)) / (2 * h)
+            assert torch.allclose(x.grad, num, rtol=1e-7), (k, low, high)
 
 
 @pytest.mark.parametrize("k,d_min", [(0.0, 0.01), (-1.0, 0.01), (2.0, 0.0), (2.0, -0.1)])
