@@ -955,7 +955,6 @@ class SATGaussianHead(TGaussianHead):
     def __init__(self, act_dim, sigma_init=0.5, k=2.0, d_min=0.01):
         check_discount_args(k, d_min)
         super().__init__(act_dim, sigma_init, k, d_min)
-        self.k, self.d_min = k, d_min
         self.adjust = (float(k), float(d_min))
 
 
