@@ -22,6 +22,7 @@ _CACHE: dict = {}  # constants by value, dtype, device and shape, built on first
 class TorchOps:
     erf, erfc, ndtri = torch.special.erf, torch.special.erfc, torch.special.ndtri
     log, exp, tanh, sqrt, sign = torch.log, torch.exp, torch.tanh, torch.sqrt, torch.sign
+    log1p, expm1, expit, abs = torch.log1p, torch.expm1, torch.sigmoid, torch.abs
     reciprocal, where, minimum, copysign, addcmul = (torch.reciprocal, torch.where, torch.minimum,
                                                      torch.copysign, torch.addcmul)
 
@@ -30,12 +31,25 @@ class TorchOps:
         return x.clamp(min=value)
 
     @staticmethod
+    def clamp_max(x, value):
+        return x.clamp(max=value)
+
+    @staticmethod
     def clip(x, low, high):
         return torch.clamp(x, low, high)
 
     @staticmethod
     def convert(x, dtype):
         return x.to(dtype)
+
+    @staticmethod
+    def float64(x):
+        return x.double()
+
+    @staticmethod
+    def softplus(x):
+        """log(1 + e^x) to the last digit at every x (F.softplus returns x itself above 20)."""
+        return torch.logaddexp(x, x.new_zeros(()))
 
     @staticmethod
     def tiny(dtype) -> float:
@@ -58,7 +72,9 @@ class TorchOps:
 class NumpyOps:
     erf, erfc, ndtri = scipy.special.erf, scipy.special.erfc, scipy.special.ndtri
     log, exp, tanh, sqrt, sign = np.log, np.exp, np.tanh, np.sqrt, np.sign
-    reciprocal, where, minimum, copysign, clamp_min = np.reciprocal, np.where, np.minimum, np.copysign, np.maximum
+    log1p, expm1, expit, abs = np.log1p, np.expm1, scipy.special.expit, np.abs
+    reciprocal, where, minimum, copysign = np.reciprocal, np.where, np.minimum, np.copysign
+    clamp_min, clamp_max = np.maximum, np.minimum
 
     @staticmethod
     def addcmul(x, a, b, value=1.0):
@@ -71,6 +87,14 @@ class NumpyOps:
     @staticmethod
     def convert(x, dtype):
         return x.astype(dtype, copy=False)
+
+    @staticmethod
+    def float64(x):
+        return x.astype(np.float64, copy=False)
+
+    @staticmethod
+    def softplus(x):
+        return np.logaddexp(x, 0.0)
 
     @staticmethod
     def tiny(dtype) -> float:

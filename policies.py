@@ -22,13 +22,13 @@ import math
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
+import scipy.special
 from torch.distributions import Beta, Distribution, Normal, constraints
 from torch.autograd.function import once_differentiable
 from torch.distributions.utils import broadcast_all
 
-from array_ops import ops, stacked
-from scale_adjust import _Discount, check_discount_args, discount
+from array_ops import TorchOps, ops, stacked
+from scale_adjust import check_discount_args, discount_slope, discount_value
 
 __all__ = [
     "TruncatedNormal",
@@ -323,7 +323,9 @@ def _k_rsample(loc, scale, low, high, u, grad=True):
 # own dtype. At PPO's sizes (a minibatch of 64 x 6, a step of 1 x 6) the cost is per op, not
 # per number, so these kernels use few ops (alpha and beta travel stacked as one (2, ...)
 # array), and they are written once for torch tensors and numpy arrays (array_ops): the heads
-# run them in numpy on the CPU.
+# run them in numpy on the CPU. They take the standardised bounds (alpha, beta) and point xi
+# rather than loc: the truncated heads form those from the actor's output directly, without
+# the location, which rounds to a bound long before the distances from it do.
 
 _LOG_Z_SHIFT = _LOG_SQRT_2PI - math.log(2)  # log Z + log sqrt(2 pi) = log(erf_b - erf_a) + this
 _FLOOR: dict = {}  # by dtype: log of the smallest normal number, + 1
@@ -336,14 +338,19 @@ def _fast_floor(like):
     return ops(like).const(_FLOOR[like.dtype], like)
 
 
-def _fast_standardise(loc, scale, low, high):
-    """1/sigma, (alpha, beta) stacked, and log(sqrt(2 pi) Z), the normaliser with the density's
+def _fast_log_z(ab):
+    """log(sqrt(2 pi) Z) from the stacked standardised bounds: the normaliser with the density's
     constant."""
-    xp = ops(loc)
-    inv = xp.reciprocal(scale)
+    xp = ops(ab)
+    e_a, e_b = xp.erf(ab * xp.const(1 / _SQRT2, ab))
+    return xp.log(e_b - e_a) + xp.const(_LOG_Z_SHIFT, ab)
+
+
+def _fast_standardise(loc, scale, low, high):
+    """1/sigma, (alpha, beta) stacked, and log(sqrt(2 pi) Z)."""
+    inv = ops(loc).reciprocal(scale)
     ab = (stacked((low, high), loc, max(loc.ndim, scale.ndim)) - loc) * inv
-    e_a, e_b = xp.erf(ab * xp.const(1 / _SQRT2, loc))
-    return inv, ab, xp.log(e_b - e_a) + xp.const(_LOG_Z_SHIFT, loc)
+    return inv, ab, _fast_log_z(ab)
 
 
 def _fast_p(ab, lz):
@@ -352,15 +359,20 @@ def _fast_p(ab, lz):
     return xp.exp(xp.clamp_min(xp.addcmul(-lz, ab, ab, value=-0.5), _fast_floor(ab)))
 
 
+def _fast_log_prob_std(inv, ab, lz, sigma, xi, inside):
+    """log_prob at the standardised point xi = (x - loc)/sigma, and what its derivatives need."""
+    xp = ops(ab)
+    lp = -xp.addcmul(lz + xp.log(sigma), xi, xi, value=0.5)
+    return xp.where(inside, lp, xp.const(-math.inf, lp)), (inv, ab, lz, xi, inside)
+
+
 def _fast_log_prob(loc, sigma, low, high, x):
     """log_prob on the fast path, and what its derivatives need (see _fast_log_prob_grads)."""
     xp = ops(loc)
     inv, ab, lz = _fast_standardise(loc, sigma, low, high)
-    xi = (x - loc) * inv
-    lp = -xp.addcmul(lz + xp.log(sigma), xi, xi, value=0.5)
     inside = (x >= xp.const(low, x) if type(low) is float else x >= low) & (
         x <= xp.const(high, x) if type(high) is float else x <= high)
-    return xp.where(inside, lp, xp.const(-math.inf, lp)), (inv, ab, lz, xi, inside)
+    return _fast_log_prob_std(inv, ab, lz, sigma, (x - loc) * inv, inside)
 
 
 def _fast_log_prob_grads(grad, inv, ab, lz, xi, inside):
@@ -374,6 +386,17 @@ def _fast_log_prob_grads(grad, inv, ab, lz, xi, inside):
     g_loc = g * (xi + p_b - p_a)
     g_sigma = g * (xp.addcmul(bp_b - ap_a, xi, xi) - xp.const(1.0, xi))
     return g_loc, g_sigma, g
+
+
+def _fast_entropy(inv, ab, lz, sigma):
+    """Entropy and its derivatives w.r.t. (loc, sigma), from the standardised bounds."""
+    xp = ops(ab)
+    p = _fast_p(ab, lz)
+    (alpha, beta), (pa, pb), (apa, bpb) = ab, p, ab * p
+    h = xp.log(sigma) + lz + 0.5 + (apa - bpb) / 2
+    h_a = pa / 2 * (apa - bpb - 1 - alpha * alpha)
+    h_b = pb / 2 * (1 + beta * (beta + pb) - apa)
+    return h, -(h_a + h_b) * inv, (1 - alpha * h_a - beta * h_b) * inv
 
 
 class _FastLogProb(torch.autograd.Function):
@@ -395,85 +418,33 @@ class _FastLogProb(torch.autograd.Function):
         return g_loc.sum_to_size(s_loc), g_scale.sum_to_size(s_scale), None, None, g_x
 
 
-class _TanhTruncatedLogProb(torch.autograd.Function):
-    """The truncated heads' log-prob in one autograd node, summed over the action dimensions.
+def _std_icdf(ab, u):
+    """Standardised inverse-CDF draw (eq. 5), xi in [alpha, beta], from uniforms u (float64).
 
-    mu = tanh(out) (eq. 6 on [-1, 1]) and sigma = exp(log_std) * d(mu), with d of eq. 8 for
-    adjust = (k, d_min) (eq. 7) or d = 1 for adjust = None; then TruncatedNormal(mu, sigma,
-    -1, 1).log_prob(x). At a minibatch of 64 x 6 the cost is per op, so the chain is one
-    node, computed in numpy for CPU tensors (a third of torch's cost per op there, see
-    array_ops). x (the stored sample) gets no gradient.
+    Both bounds and both tails go through one erfc call: e[i] = erfc((+x_i, -x_i)/sqrt2) =
+    2 (Phi_c, Phi)(x_i) for x_0 = alpha, x_1 = beta. Runs in u's dtype, float64: near the centre
+    the CDF is ~1/2, whose float32 spacing would put an absolute error of ~1e-7 scales on every
+    sample.
     """
-
-    numpy_on_cpu = True  # the torch path (other devices) is tested on the CPU by turning this off
-
-    @staticmethod
-    def forward(ctx, out, log_std, x, adjust):
-        numpy = out.device.type == "cpu" and _TanhTruncatedLogProb.numpy_on_cpu
-        if numpy:
-            out, log_std, x = out.detach().numpy(), log_std.detach().numpy(), x.detach().numpy()
-        xp = ops(out)
-        mu, sigma0 = xp.tanh(out), xp.exp(log_std)
-        sigma, chain = sigma0, None
-        if adjust is not None:
-            d, dev, r, y, half = _Discount.value(mu, -1.0, 1.0, *adjust)
-            sigma, chain = sigma0 * d, (d, (dev, r, y, half) + adjust)
-        lp, parts = _fast_log_prob(mu, sigma, -1.0, 1.0, x)
-        ctx.numpy, ctx.saved = numpy, (mu, sigma0, chain, parts)  # not tensors: as attributes
-        lp = lp.sum(-1)
-        return torch.from_numpy(lp) if numpy else lp
-
-    @staticmethod
-    @once_differentiable  # the derivatives are closed forms, without a graph of their own
-    def backward(ctx, grad):
-        mu, sigma0, chain, parts = ctx.saved
-        xp = ops(mu)
-        if ctx.numpy:
-            grad = grad.detach().numpy()
-        g_mu, g_sigma, _ = _fast_log_prob_grads(grad[..., None], *parts)
-        if chain is not None:  # sigma = sigma0 * d(mu): the chain rule through eq. 8 as well
-            d, slope_args = chain
-            g_mu = g_mu + g_sigma * sigma0 * _Discount.slope(*slope_args)
-            g_sigma = g_sigma * d
-        # d mu / d out = 1 - mu^2; d sigma / d log_std = sigma (sigma0 * d, d constant in log_std)
-        g_out = g_mu * xp.addcmul(xp.const(1.0, mu), mu, mu, value=-1)
-        g_log_std = (g_sigma * sigma0).reshape(-1, sigma0.shape[-1]).sum(0).reshape(sigma0.shape)
-        if ctx.numpy:
-            g_out, g_log_std = torch.from_numpy(g_out), torch.from_numpy(g_log_std)
-        return g_out, g_log_std, None, None
-
-
-def _fast_sample(loc, scale, low, high, u):
-    """Inverse-CDF draw (eq. 5) for loc inside [low, high], from torch tensors or numpy arrays.
-
-    Bounds may be Python floats. Runs in float64: near the centre the CDF is ~1/2, whose
-    float32 spacing would put an absolute error of ~1e-7 scales on every sample. Both
-    bounds and both tails go through one erfc call. No autograd: callers run it under
-    no_grad (or inside a custom Function's forward).
-    """
-    nd = max(loc.ndim, scale.ndim, u.ndim)
-    return _inverse_cdf(loc, scale, low, high, u, *_sample_constants(low, high, u, nd))
-
-
-def _sample_constants(low, high, like, nd):
-    """_inverse_cdf's bounds (on axis 0) and erfc signs (on axis 1) for nd-dim parameters."""
-    return stacked((low, high), like, nd + 1), stacked((1 / _SQRT2, -1 / _SQRT2), like, nd, axis=1)
-
-
-def _inverse_cdf(loc, scale, low, high, u, bounds, signs):
-    """_fast_sample's arithmetic, given its constants (the trainer's per-step sampler keeps them)."""
-    xp = ops(loc)
-    dtype = loc.dtype
-    loc, scale = xp.convert(loc, u.dtype), xp.convert(scale, u.dtype)  # u is float64
-    # e[i] = erfc((+x_i, -x_i)/sqrt2) = 2 (Phi_c, Phi)(x_i) for x_0 = alpha, x_1 = beta
-    e = xp.erfc((bounds - loc) / scale * signs)
+    xp = ops(u)
+    ab = xp.convert(ab, u.dtype)
+    e = xp.erfc(ab[:, None] * stacked((1 / _SQRT2, -1 / _SQRT2), u, ab.ndim - 1, axis=1))
     # m_up = 2 (Phi_c(alpha) - u Z) and m_lo = 2 (Phi(alpha) + u Z), the target's upper and
     # lower masses, each from the differences that are accurate near its own bound
     m_up, m_lo = e[0] + u * (e[1] - e[0])
     # ndtri of whichever mass is below 1/2 keeps precision near both bounds; that is the
     # side of the centre the sample lies on
-    xi = xp.copysign(xp.ndtri(xp.minimum(m_up, m_lo) * 0.5), m_lo - m_up)
-    return xp.convert(xp.clip(loc + scale * xi, low, high), dtype)
+    return xp.copysign(xp.ndtri(xp.minimum(m_up, m_lo) * 0.5), m_lo - m_up)
+
+
+def _fast_sample(loc, scale, low, high, u):
+    """Inverse-CDF draw (eq. 5) for loc inside [low, high], from torch tensors or numpy arrays
+    (bounds may be Python floats), computed in u's dtype (float64) and returned in loc's. No
+    autograd: callers run it under no_grad (or inside a custom Function's forward)."""
+    xp, dtype = ops(u), loc.dtype
+    loc, scale = xp.convert(loc, u.dtype), xp.convert(scale, u.dtype)
+    ab = (stacked((low, high), u, max(loc.ndim, scale.ndim, u.ndim)) - loc) / scale
+    return xp.convert(xp.clip(loc + scale * _std_icdf(ab, u), low, high), dtype)
 
 
 def _kf_rsample(loc, scale, low, high, u, grad=True):
@@ -489,12 +460,7 @@ def _kf_rsample(loc, scale, low, high, u, grad=True):
 
 def _kf_entropy(loc, scale, low, high, _, grad=True):
     inv, ab, lz = _fast_standardise(loc, scale, low, high)
-    p = _fast_p(ab, lz)
-    (alpha, beta), (pa, pb), (apa, bpb) = ab.unbind(0), p.unbind(0), (ab * p).unbind(0)
-    h = torch.log(scale) + lz + 0.5 + (apa - bpb) / 2
-    h_a = pa / 2 * (apa - bpb - 1 - alpha * alpha)
-    h_b = pb / 2 * (1 + beta * (beta + pb) - apa)
-    return h, -(h_a + h_b) * inv, (1 - alpha * h_a - beta * h_b) * inv, None
+    return (*_fast_entropy(inv, ab, lz, scale), None)
 
 
 @_float64
@@ -677,13 +643,17 @@ class TruncatedNormal(Distribution):
 def _log_ndtr(x: torch.Tensor) -> torch.Tensor:
     """log Phi(x) with a correct gradient everywhere (torch's float32 one fails below ~-1e4).
 
-    Uses log Phi(x) = -x^2/2 + log(erfcx(-x/sqrt 2)/2) for x < 0; each branch only ever
-    sees arguments for which it is finite, so torch.where passes no NaN gradient.
+    Uses log Phi(x) = -x^2/2 + log(erfcx(-x/sqrt 2)/2) for x < 0. Each branch only ever sees
+    arguments for which it is finite, so torch.where passes no NaN gradient; the arguments are
+    split with where, not clamp, whose gradient at the split point is no part of its contract
+    (it changed in torch 2.14).
     """
-    xn, xp = x.clamp(max=0), x.clamp(min=0)
-    neg = -xn * xn / 2 + torch.log(torch.special.erfcx(-xn / _SQRT2) / 2)
-    pos = torch.log1p(-torch.special.erfc(xp / _SQRT2) / 2)
-    return torch.where(x < 0, neg, pos)
+    neg = x < 0
+    zero = x.new_zeros(())
+    xn, xp = torch.where(neg, x, zero), torch.where(neg, zero, x)
+    lower = -xn * xn / 2 + torch.log(torch.special.erfcx(-xn / _SQRT2) / 2)
+    upper = torch.log1p(-torch.special.erfc(xp / _SQRT2) / 2)
+    return torch.where(neg, lower, upper)
 
 
 def _clipped_normal_std(loc, scale):
@@ -699,68 +669,97 @@ def _clipped_normal_std(loc, scale):
     return var.clamp(min=0).sqrt().to(loc.dtype)
 
 
-# Gauss-Hermite rule for expectations over a standard normal (logit head's moments).
-_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(32)
-_GH_W = _GH_W / _GH_W.sum()
-
-
 class Head(nn.Module):
-    """Interface shared by all heads; subclasses set `dist` and the action mapping.
+    """What every head provides; the trainer uses only this.
 
-    The actor outputs `n_outputs` numbers per state; heads with a scale hold the paper's
-    state-independent learnable log-scale, initialised to log(sigma_init).
+    The actor outputs `n_outputs` numbers per state. A head turns them into its distribution's
+    parameters with `params(out, log_std)`, and a standard noise (`noise`: "normal" or "uniform")
+    into the stored sample with `transform(params, noise)`. Both are written once for torch
+    tensors and numpy arrays, so `sample()` (torch) and `numpy_sampler()` (the rollout's per-step
+    draw) are one computation, and a test can hand both the same noise. Heads with a scale hold
+    the paper's state-independent learnable log-scale, initialised to log(sigma_init).
     """
 
     has_log_std = True
+    noise = "normal"  # the standard noise transform() takes: "normal" or "uniform" (float64)
+    sample_in_float64 = False  # whether the draw runs in float64 (else in the actor output's dtype)
 
-    def __init__(self, act_dim: int, sigma_init: float = 0.5, k: float = 2.0, d_min: float = 0.01):
+    def __init__(self, act_dim: int, sigma_init: float = 0.5):
         super().__init__()
-        if not sigma_init > 0:
-            raise ValueError(f"sigma_init must be > 0 (the paper uses 0.5; got {sigma_init})")
+        if not 0 < sigma_init < math.inf:
+            raise ValueError(f"sigma_init must be > 0 and finite (the paper uses 0.5; got {sigma_init})")
         self.act_dim = act_dim
         self.n_outputs = act_dim
         if self.has_log_std:
             self.log_std = nn.Parameter(torch.full((act_dim,), math.log(sigma_init)))
 
-    def sigma(self, out: torch.Tensor) -> torch.Tensor:
-        return self.log_std.exp().expand_as(out)
+    # -- the one spelling of the distribution's parameters and of the draw
+    def params(self, out, log_std):
+        raise NotImplementedError
 
-    def dist(self, out: torch.Tensor) -> Distribution:
-        """Per-dimension distribution of the stored sample."""
-        return Normal(out, self.sigma(out), validate_args=False)
+    def transform(self, params, noise):
+        raise NotImplementedError
+
+    def _log_std(self):
+        return self.log_std if self.has_log_std else None
+
+    def _draw(self, out, log_std, noise):
+        if self.sample_in_float64:
+            out = ops(out).float64(out)
+            log_std = None if log_std is None else ops(log_std).float64(log_std)
+        return self.transform(self.params(out, log_std), noise)
 
     @torch.no_grad()
-    def sample(self, out: torch.Tensor) -> torch.Tensor:
-        return self.dist(out).sample()
+    def sample(self, out: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The stored sample for actor outputs `out`; `noise` (of shape out.shape[:-1] + (act_dim,),
+        standard normal or uniform as `noise` says) is drawn with torch's generator if not given."""
+        if noise is None:
+            shape = out.shape[:-1] + (self.act_dim,)
+            noise = (torch.randn(shape, dtype=out.dtype, device=out.device) if self.noise == "normal"
+                     else torch.rand(shape, dtype=torch.float64, device=out.device))
+        x = self._draw(out, self._log_std(), noise)
+        return x.to(out.dtype)
 
     def numpy_sampler(self):
-        """sample() for a rollout, in numpy: returns draw(out, rng), out the actor's numpy output
-        and rng a numpy Generator, drawing from the same distribution as sample(out).
+        """sample() for a rollout, in numpy: returns draw(out, rng, noise=None), out the actor's numpy
+        output and rng a numpy Generator, the same computation as sample(out) (params, transform).
 
         The parameters are read now and frozen, as they are during a rollout (the trainer's
         MLP.numpy_forward does the same): at batch 1 torch's per-op overhead (~1.5 us an op here)
         would be most of the cost of a step.
         """
-        sigma = self.log_std.detach().exp().numpy()
-        return lambda out, rng: out + sigma * rng.standard_normal(out.shape, dtype=out.dtype)
+        log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
+        normal, act_dim = self.noise == "normal", self.act_dim
 
+        def draw(out, rng=None, noise=None):
+            if noise is None:
+                shape = out.shape[:-1] + (act_dim,)
+                noise = rng.standard_normal(shape, dtype=out.dtype) if normal else rng.random(shape)
+            return self._draw(out, log_std, noise).astype(out.dtype, copy=False)
+
+        return draw
+
+    # -- the rest of the interface
     def env_action(self, sample: torch.Tensor) -> torch.Tensor:
-        return sample.clamp(-1.0, 1.0)
+        raise NotImplementedError
 
     def log_prob(self, out: torch.Tensor, sample: torch.Tensor) -> torch.Tensor:
-        return self.dist(out).log_prob(sample).sum(-1)
+        """(B,): summed over the action dimensions."""
+        raise NotImplementedError
 
     def entropy(self, out: torch.Tensor) -> torch.Tensor:
-        return self.dist(out).entropy().sum(-1)
+        raise NotImplementedError
 
     def deterministic(self, out: torch.Tensor) -> torch.Tensor:
-        return self.env_action(self.dist(out).mode)
+        raise NotImplementedError
 
     def scale(self, out: torch.Tensor) -> torch.Tensor:
-        return self.sigma(out)
+        """The distribution's scale after any adjustment (for logging), shaped like the action."""
+        raise NotImplementedError
 
     def action_std(self, out: torch.Tensor) -> torch.Tensor:
-        return _clipped_normal_std(out, self.sigma(out))
+        """Std of the env action (for logging; no gradient is promised)."""
+        raise NotImplementedError
 
 
 class GaussianHead(Head):
@@ -769,8 +768,40 @@ class GaussianHead(Head):
     The log-prob is that of the unclipped sample, as in CleanRL.
     """
 
+    def params(self, out, log_std):
+        return out, ops(out).exp(log_std)
 
-class CAPGHead(Head):
+    def transform(self, params, noise):
+        mu, sigma = params
+        return mu + sigma * noise
+
+    def sigma(self, out: torch.Tensor) -> torch.Tensor:
+        return self.log_std.exp().expand_as(out)
+
+    def dist(self, out: torch.Tensor) -> Distribution:
+        """Per-dimension distribution of the stored sample."""
+        return Normal(out, self.sigma(out), validate_args=False)
+
+    def env_action(self, sample):
+        return sample.clamp(-1.0, 1.0)
+
+    def log_prob(self, out, sample):
+        return self.dist(out).log_prob(sample).sum(-1)
+
+    def entropy(self, out):
+        return self.dist(out).entropy().sum(-1)
+
+    def deterministic(self, out):
+        return self.env_action(out)
+
+    def scale(self, out):
+        return self.sigma(out)
+
+    def action_std(self, out):
+        return _clipped_normal_std(out, self.sigma(out))
+
+
+class CAPGHead(GaussianHead):
     """Clipped-action policy gradient (Fujita & Maeda 2018; the paper's "CAPG").
 
     Per dimension the likelihood of a clipped action is its probability mass:
@@ -786,7 +817,7 @@ class CAPGHead(Head):
         return torch.where(sample.abs() >= 1.0, _log_ndtr(clipped), inner).sum(-1)
 
 
-class GBoundsHead(Head):
+class GBoundsHead(GaussianHead):
     """The paper's "GBounds" diagnostic: a Gaussian whose env action is the bound on the
     side of the sample, sign(sample), so that aBAR is 100%. Log-prob as the Gaussian's."""
 
@@ -794,8 +825,89 @@ class GBoundsHead(Head):
         return torch.where(sample >= 0, 1.0, -1.0).to(sample.dtype)
 
     def action_std(self, out):
-        p = torch.special.ndtr(out / self.sigma(out))
-        return 2 * torch.sqrt(p * (1 - p))
+        # 2 sqrt(p (1 - p)) for p = P(sample >= 0), from the smaller of p and 1 - p: the larger
+        # rounds to 1 long before the std is 0
+        q = torch.special.ndtr(-out.abs() / self.sigma(out))
+        return 2 * torch.sqrt(q * (1 - q))
+
+
+class LogitHead(GaussianHead):
+    """Tanh-squashed Gaussian (SAC's squashing; the paper's "Logit", a logit-normal).
+
+    Stores the pre-tanh sample x, so no atanh of a saturated +-1 is ever needed; the
+    change of variables a = tanh(x) adds -log(1 - tanh(x)^2) = -2 (log 2 - x - softplus(-2x)).
+    No closed-form entropy: entropy() is H[x] + E[log(1 - tanh(x)^2)] and the action std is
+    that of tanh(x), both expectations over x ~ N(mu, sigma) by quadrature (_logit_moments,
+    deterministic and differentiable); the deterministic action is tanh(mu), the median.
+    """
+
+    @staticmethod
+    def _log_jac(x):
+        return 2 * (math.log(2) - x - TorchOps.softplus(-2 * x))
+
+    def env_action(self, sample):
+        return torch.tanh(sample)
+
+    def deterministic(self, out):
+        return torch.tanh(out)
+
+    def log_prob(self, out, sample):
+        return (self.dist(out).log_prob(sample) - self._log_jac(sample)).sum(-1)
+
+    def entropy(self, out):
+        e_log_jac, _ = _logit_moments(out, self.log_std, std=False)
+        return (self.dist(out).entropy() + e_log_jac).sum(-1)
+
+    def action_std(self, out):
+        return _logit_moments(out, self.log_std, log_jac=False)[1]
+
+
+# Quadrature for the logit head's expectations over x ~ N(mu, sigma), exact to ~1e-10 for
+# log_std in [-5, 2] (tests/test_heads.py, against mpmath): Gauss-Hermite on the functions
+# themselves while sigma is small; for wide distributions, where log cosh and tanh look like
+# |x| and sign(x) on the distribution's scale, those parts in closed form and the bounded,
+# fast-decaying remainders on [0, _GL_END] by Gauss-Legendre, folded at 0.
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(32)
+_GH_W = _GH_W / _GH_W.sum()
+_LOGIT_WIDE = 0.5  # sigma from which the folded rule is the accurate one
+_GL_END = 12.0  # the remainders are below e^-24 past it
+_FOLD_X, _FOLD_W = np.polynomial.legendre.leggauss(64)
+_FOLD_X, _FOLD_W = (_FOLD_X + 1) * _GL_END / 2, _FOLD_W * _GL_END / 2
+
+
+def _logit_moments(out, log_std, log_jac=True, std=True):
+    """E[log(1 - tanh(x)^2)] and std(tanh(x)) for x ~ N(out, exp(log_std)), in float64."""
+    mu = out.double()
+    sigma = log_std.double().exp().expand_as(mu)
+    wide = sigma >= _LOGIT_WIDE
+    e_lj = a_std = None
+    if not bool(wide.all()):
+        x = mu[..., None] + sigma[..., None] * torch.as_tensor(_GH_X)
+        w = torch.as_tensor(_GH_W)
+        if log_jac:
+            e_lj = (w * 2 * (math.log(2) - x - TorchOps.softplus(-2 * x))).sum(-1)
+        if std:
+            t = torch.tanh(x)
+            m = (w * t).sum(-1)
+            a_std = (w * (t - m[..., None]) ** 2).sum(-1).clamp(min=0).sqrt()
+    if bool(wide.any()):
+        s = torch.where(wide, sigma, _LOGIT_WIDE)  # the narrow ones' values are discarded below
+        t = torch.as_tensor(_FOLD_X)
+        z_p, z_m = (t - mu[..., None]) / s[..., None], (t + mu[..., None]) / s[..., None]
+        # the normal density at +t and at -t, times the rule's weights
+        w_p, w_m = (torch.as_tensor(_FOLD_W / math.sqrt(2 * math.pi)) * torch.exp(-z * z / 2) / s[..., None]
+                    for z in (z_p, z_m))
+        r = mu / s
+        if log_jac:  # log(1 - tanh^2) = 2 log 2 - 2|x| - 2 softplus(-2|x|), with E|x| closed form
+            e_abs = s * math.sqrt(2 / math.pi) * torch.exp(-r * r / 2) + mu * torch.erf(r / _SQRT2)
+            rem = ((w_p + w_m) * TorchOps.softplus(-2 * t)).sum(-1)
+            e_lj = torch.where(wide, 2 * math.log(2) - 2 * e_abs - 2 * rem, e_lj if e_lj is not None else 0.0)
+        if std:  # tanh = sign(x) (1 - 2 expit(-2|x|)), tanh^2 = 1 - sech^2
+            mean = torch.erf(r / _SQRT2) - 2 * ((w_p - w_m) * torch.sigmoid(-2 * t)).sum(-1)
+            e_sech2 = ((w_p + w_m) * 4 * torch.sigmoid(2 * t) * torch.sigmoid(-2 * t)).sum(-1)
+            wide_std = (1 - e_sech2 - mean * mean).clamp(min=0).sqrt()
+            a_std = torch.where(wide, wide_std, a_std if a_std is not None else 0.0)
+    return (None if e_lj is None else e_lj.to(out.dtype)), (None if a_std is None else a_std.to(out.dtype))
 
 
 class BetaHead(Head):
@@ -804,17 +916,23 @@ class BetaHead(Head):
     alpha, beta = softplus(.) + 1 from 2 * act_dim actor outputs, offset so that at zero
     output alpha = beta = a0 with std 1/sqrt(2 a0 + 1) = sigma_init on [-1, 1]
     (a0 = 1.5 for 0.5). With alpha, beta >= 1 that std cannot reach 1/sqrt(3), hence
-    the error for larger sigma_init. The stored sample y is in (0, 1), action 2y - 1;
-    log-probs are of y (the constant log 2 Jacobian cancels in PPO's ratio).
-    The scale reported for logging is the action std (Beta has no scale parameter).
+    the error for larger sigma_init. The scale reported for logging is the action std
+    (Beta has no scale parameter).
+
+    The stored sample is z = logit(y), y ~ Beta(alpha, beta) and action 2y - 1 = tanh(z/2): y
+    itself rounds to 0 or 1 (float32) at saturated outputs, where its density is 0 or infinite,
+    while z keeps every draw distinct and its likelihood exact. log_prob is the Beta log-density
+    of y at y = expit(z), formed from z (log y = -softplus(-z)), in float64 (float32 lgamma costs
+    ~2e-5 at alpha ~ 50); the draw is the inverse CDF of uniforms (scipy's betaincinv: torch has
+    none, so torch tensors go through numpy on the CPU).
     """
 
     has_log_std = False
-    # Float32 Beta samples can round to exactly 0 or 1, where log_prob is -inf.
-    _EPS = 1e-6
+    noise = "uniform"
+    sample_in_float64 = True
 
-    def __init__(self, act_dim, sigma_init=0.5, k=2.0, d_min=0.01):
-        super().__init__(act_dim, sigma_init, k, d_min)
+    def __init__(self, act_dim, sigma_init=0.5):
+        super().__init__(act_dim, sigma_init)
         if sigma_init >= 1 / math.sqrt(3):
             raise ValueError(
                 f"the beta head needs sigma_init < 1/sqrt(3) = {1 / math.sqrt(3):.4f}: with "
@@ -823,138 +941,212 @@ class BetaHead(Head):
         a0 = (1 / sigma_init ** 2 - 1) / 2
         self.offset = math.log(math.expm1(a0 - 1))  # softplus^-1(a0 - 1)
 
+    def params(self, out, log_std=None):
+        xp = ops(out)
+        conc = xp.softplus(out + self.offset) + 1
+        return conc[..., : self.act_dim], conc[..., self.act_dim:]
+
+    def transform(self, params, u):
+        if isinstance(u, torch.Tensor):
+            x = self.transform(tuple(p.cpu().numpy() for p in params), u.cpu().numpy())
+            return torch.from_numpy(x).to(u.device)
+        a, b = params
+        # the quantile on u's side of the median, taken from whichever tail keeps its digits:
+        # 1 - Y ~ Beta(beta, alpha), so logit(Y_u) = -logit of that distribution's (1 - u)-quantile
+        lower = u < 0.5
+        q = scipy.special.betaincinv(np.where(lower, a, b), np.where(lower, b, a),
+                                     np.maximum(np.minimum(u, 1 - u), np.finfo(u.dtype).tiny))
+        z = np.log(q) - np.log1p(-q)
+        return np.where(lower, z, -z)
+
     def dist(self, out):
-        conc = F.softplus(out + self.offset) + 1
-        return Beta(conc[..., : self.act_dim], conc[..., self.act_dim:], validate_args=False)
-
-    @torch.no_grad()
-    def sample(self, out):
-        return self.dist(out).sample().clamp(self._EPS, 1 - self._EPS)
-
-    def numpy_sampler(self):
-        n, offset, eps = self.act_dim, self.offset, self._EPS
-
-        def draw(out, rng):
-            conc = np.logaddexp(0.0, out + offset) + 1  # softplus, as in dist()
-            y = rng.beta(conc[..., :n], conc[..., n:]).astype(out.dtype)
-            return y.clip(eps, 1 - eps)
-
-        return draw
+        """Beta distribution of y = (action + 1) / 2, float64."""
+        a, b = self.params(out.double())
+        return Beta(a, b, validate_args=False)
 
     def env_action(self, sample):
-        return 2 * sample - 1
+        return torch.tanh(sample / 2)
+
+    def log_prob(self, out, sample):
+        a, b = self.params(out.double())
+        z = sample.double()
+        log_y, log_1my = -TorchOps.softplus(-z), -TorchOps.softplus(z)
+        lbeta = torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+        return ((a - 1) * log_y + (b - 1) * log_1my - lbeta).sum(-1).to(out.dtype)
+
+    def entropy(self, out):
+        return self.dist(out).entropy().sum(-1).to(out.dtype)
 
     def deterministic(self, out):
-        return self.env_action(self.dist(out).mean)
+        return (2 * self.dist(out).mean - 1).to(out.dtype)
 
     def scale(self, out):
         return self.action_std(out)
 
     def action_std(self, out):
-        return 2 * self.dist(out).stddev
+        return (2 * self.dist(out).stddev).to(out.dtype)
 
 
-class LogitHead(Head):
-    """Tanh-squashed Gaussian (SAC's squashing; the paper's "Logit", a logit-normal).
+def _tanh_truncated_params(out, log_std, adjust):
+    """The truncated heads' parameters from the actor output g (eq. 6-8), on [-1, 1].
 
-    Stores the pre-tanh sample x, so no atanh of a saturated +-1 is ever needed; the
-    change of variables a = tanh(x) adds -log(1 - tanh(x)^2) = -2 (log 2 - x - softplus(-2x)).
-    No closed-form entropy: entropy() is H[x] + E[log(1 - tanh(x)^2)], the expectation by
-    32-point Gauss-Hermite quadrature (deterministic and differentiable). The action std
-    uses the same rule; the deterministic action is tanh(mu), the median.
+    mu = tanh(g) rounds to +-1 once |g| > ~9 (float32) or ~19 (float64), long before the policy
+    stops telling such locations apart, so the location is carried as s = sign(g) and its distance
+    from the nearer bound n = 1 - |mu| = 2 expit(-2|g|), which keeps its digits; mu = s (1 - n).
+    sigma' = exp(log_std) d, with d of eq. 8 formed from n (eq. 7; d = 1 for adjust = None).
+    Returns (s, n, sn = s n, sigma0 = exp(log_std), d, y, sigma'), y eq. 8's 1 - |mu|^k.
+    """
+    xp = ops(out)
+    s = xp.sign(out)
+    n = xp.const(2.0, out) * xp.expit(xp.const(-2.0, out) * xp.abs(out))
+    sigma0 = xp.exp(log_std)
+    d = y = None
+    sigma = sigma0
+    if adjust is not None:
+        k, d_min = adjust
+        d, y = discount_value(n, k, d_min, None if k == 2 else xp.abs(xp.tanh(out)))
+        sigma = sigma0 * d
+    return s, n, s * n, sigma0, d, y, sigma
+
+
+def _tanh_truncated_standardise(params):
+    """1/sigma' and the standardised bounds (alpha, beta) = (+-1 - mu)/sigma', with the distances
+    to the bounds taken as (+-1 - s) + s n (exact) rather than from the rounded mu."""
+    s, _, sn, _, _, _, sigma = params
+    inv = ops(s).reciprocal(sigma)
+    return inv, (stacked((-1.0, 1.0), s, s.ndim) - s + sn) * inv
+
+
+def _tanh_truncated_chain(params, adjust, g_mu, g_sigma):
+    """Derivatives w.r.t. (g, log_std) from those w.r.t. (mu, sigma') (summed over the batch for
+    log_std): d mu / d g = 1 - mu^2 = n (2 - n), and for eq. 8 d d / d g = dd/dq * dn/dg with
+    dn/dg = -s n (2 - n); every factor is formed from n, so nothing rounds to 0 at saturation."""
+    s, n, _, sigma0, d, y, sigma = params
+    xp = ops(n)
+    sech2 = n * (2 - n)
+    g_sigma0 = g_sigma
+    if adjust is not None:
+        g_mu = g_mu - g_sigma * sigma0 * s * discount_slope(n, y, *adjust)
+        g_sigma0 = g_sigma * d
+    g_out = g_mu * sech2
+    g_log_std = g_sigma0 * sigma0
+    g_log_std = g_log_std.reshape(-1, g_log_std.shape[-1]).sum(0)
+    return g_out, xp.convert(g_log_std, g_out.dtype)
+
+
+class _TanhTruncated(torch.autograd.Function):
+    """The truncated heads' log-prob (or entropy) in one autograd node, summed over the action
+    dimensions: out -> (mu, sigma') of eq. 6-8 (_tanh_truncated_params) -> TruncatedNormal(mu,
+    sigma', -1, 1).log_prob(x) (or its entropy), with the closed-form chain back to out and log_std.
+    At a minibatch of 64 x 6 the cost is per op, so the chain is one node, computed in numpy for CPU
+    tensors (a third of torch's cost per op there, see array_ops). x (the stored sample) gets no
+    gradient.
     """
 
+    numpy_on_cpu = True  # the torch path (other devices) is tested on the CPU by turning this off
+
     @staticmethod
-    def _log_jac(x):
-        return 2 * (math.log(2) - x - F.softplus(-2 * x))
+    def forward(ctx, out, log_std, x, adjust, entropy):
+        numpy = out.device.type == "cpu" and _TanhTruncated.numpy_on_cpu
+        if numpy:
+            out, log_std = out.detach().numpy(), log_std.detach().numpy()
+            x = None if x is None else x.detach().numpy()
+        xp = ops(out)
+        params = _tanh_truncated_params(out, log_std, adjust)
+        s, _, sn, _, _, _, sigma = params
+        inv, ab = _tanh_truncated_standardise(params)
+        lz = _fast_log_z(ab)
+        if entropy:
+            value, g_mu, g_sigma = _fast_entropy(inv, ab, lz, sigma)
+            parts = (g_mu, g_sigma)
+        else:
+            inside = (x >= xp.const(-1.0, x)) & (x <= xp.const(1.0, x))
+            value, parts = _fast_log_prob_std(inv, ab, lz, sigma, ((x - s) + sn) * inv, inside)
+        ctx.numpy, ctx.entropy, ctx.adjust = numpy, entropy, adjust
+        ctx.saved = (params, parts)  # not tensors: as attributes
+        value = value.sum(-1)
+        return torch.from_numpy(value) if numpy else value
 
-    def env_action(self, sample):
-        return torch.tanh(sample)
-
-    def log_prob(self, out, sample):
-        return (self.dist(out).log_prob(sample) - self._log_jac(sample)).sum(-1)
-
-    def _nodes(self, out):
-        x = torch.as_tensor(_GH_X, dtype=out.dtype)
-        return out[..., None] + self.sigma(out)[..., None] * x, torch.as_tensor(_GH_W, dtype=out.dtype)
-
-    def entropy(self, out):
-        x, w = self._nodes(out)
-        return (self.dist(out).entropy() + (w * self._log_jac(x)).sum(-1)).sum(-1)
-
-    def action_std(self, out):
-        x, w = self._nodes(out)
-        a = torch.tanh(x)
-        m = (w * a).sum(-1)
-        return ((w * (a - m[..., None]) ** 2).sum(-1)).clamp(min=0).sqrt()
+    @staticmethod
+    @once_differentiable  # the derivatives are closed forms, without a graph of their own
+    def backward(ctx, grad):
+        params, parts = ctx.saved
+        if ctx.numpy:
+            grad = grad.detach().numpy()
+        grad = grad[..., None]
+        if ctx.entropy:
+            g_mu, g_sigma = grad * parts[0], grad * parts[1]
+        else:
+            g_mu, g_sigma, _ = _fast_log_prob_grads(grad, *parts)
+        g_out, g_log_std = _tanh_truncated_chain(params, ctx.adjust, g_mu, g_sigma)
+        if ctx.numpy:
+            g_out, g_log_std = torch.from_numpy(g_out), torch.from_numpy(g_log_std)
+        return g_out, g_log_std, None, None, None
 
 
 class TGaussianHead(Head):
     """Truncated Gaussian policy (the paper's "TGaussian", eq. 6).
 
     mu = tanh(g) for bounds [-1, 1] (eq. 6's (u - l)/2 (tanh(g) + 1) + l), action drawn
-    from TruncatedNormal(mu, sigma, -1, 1) and sent to the env unchanged. Sampling and
-    log-prob call TruncatedNormal's fast-path kernels directly (mu is inside the bounds
-    by construction), without a Distribution object; log_prob is one autograd node from
-    the actor output and the log-scale (_TanhTruncatedLogProb).
+    from TruncatedNormal(mu, sigma, -1, 1) and sent to the env unchanged. Every quantity is
+    formed from g through _tanh_truncated_params, exact where tanh(g) rounds to a bound; the
+    draw is the inverse CDF (eq. 5) of uniforms, in float64; log_prob and entropy are one
+    autograd node each from the actor output and the log-scale (_TanhTruncated).
     """
 
     adjust = None  # (k, d_min) of eq. 8 for the scale-adjusted subclass
+    noise = "uniform"
+    sample_in_float64 = True
 
-    def params(self, out):
-        mu = torch.tanh(out)
-        return mu, self.sigma_at(mu, self.log_std.exp())
+    def params(self, out, log_std):
+        return _tanh_truncated_params(out, log_std, self.adjust)
 
-    def sigma_at(self, mu, sigma):
-        """The scale at location mu, sigma * d(mu) of eq. 7 (d = 1 without adjustment)."""
-        return sigma if self.adjust is None else sigma * discount(mu, -1.0, 1.0, *self.adjust)
+    def transform(self, params, u):
+        s, _, sn, _, _, _, sigma = params
+        xp = ops(u)
+        _, ab = _tanh_truncated_standardise(params)
+        return xp.clip((s - sn) + sigma * _std_icdf(ab, u), -1.0, 1.0)
 
     def dist(self, out):
-        mu, sigma = self.params(out)
-        return TruncatedNormal(mu, sigma, -1.0, 1.0, validate_args=False)
-
-    def sample(self, out):
-        mu, sigma = self.params(out)
-        return _fast_sample(mu.detach(), sigma.detach(), -1.0, 1.0, torch.rand_like(mu, dtype=torch.float64))
-
-    def numpy_sampler(self):
-        sigma = self.log_std.detach().double().exp().numpy()  # the sampler runs in float64
-        consts = {}  # by out.ndim
-        adjust = self.adjust  # k and d_min were checked at construction: _Discount.value directly
-
-        def draw(out, rng):
-            mu = np.tanh(out, dtype=np.float64)
-            scale = sigma if adjust is None else sigma * _Discount.value(mu, -1.0, 1.0, *adjust)[0]
-            if mu.ndim not in consts:
-                consts[mu.ndim] = _sample_constants(-1.0, 1.0, mu, mu.ndim)
-            x = _inverse_cdf(mu, scale, -1.0, 1.0, rng.random(mu.shape), *consts[mu.ndim])
-            return x.astype(out.dtype)
-
-        return draw
+        """TruncatedNormal(tanh(out), sigma', -1, 1); its location rounds as tanh(out) does, while
+        the head's own methods stay exact there."""
+        sigma = self.params(out, self.log_std)[-1]
+        return TruncatedNormal(torch.tanh(out), sigma, -1.0, 1.0, validate_args=False)
 
     def log_prob(self, out, sample):
-        return _TanhTruncatedLogProb.apply(out, self.log_std, sample, self.adjust)
+        return _TanhTruncated.apply(out, self.log_std, sample, self.adjust, False)
+
+    def entropy(self, out):
+        return _TanhTruncated.apply(out, self.log_std, None, self.adjust, True)
 
     def env_action(self, sample):
         return sample
 
+    def deterministic(self, out):
+        return torch.tanh(out)
+
     def scale(self, out):
-        return self.params(out)[1].expand_as(out)
+        return self.params(out, self.log_std)[-1].expand_as(out)
 
     def action_std(self, out):
-        return self.dist(out).variance.sqrt()
+        with torch.no_grad():
+            params = self.params(out.double(), self.log_std.double())
+            inv, (alpha, beta) = _tanh_truncated_standardise(params)
+            alpha, beta, inv = torch.broadcast_tensors(alpha, beta, inv)
+            core = _Core(None, params[-1], -1.0, 1.0, alpha, beta, 2 * inv)
+            return (params[-1] * _std_variance(core).sqrt()).expand_as(out).to(out.dtype)
 
 
 class SATGaussianHead(TGaussianHead):
     """Scale-adjusted truncated Gaussian (the paper's "SA-TGaussian", eq. 7-8).
 
-    As TGaussian, with sigma' = sigma * d(mu), d of eq. 8 (scale_adjust.discount);
-    the paper's defaults k = 2, d_min = 0.01.
+    As TGaussian, with sigma' = sigma * d(mu), d of eq. 8 (scale_adjust), formed from mu's
+    distance to the nearer bound; the paper's defaults k = 2, d_min = 0.01.
     """
 
     def __init__(self, act_dim, sigma_init=0.5, k=2.0, d_min=0.01):
         check_discount_args(k, d_min)
-        super().__init__(act_dim, sigma_init, k, d_min)
+        super().__init__(act_dim, sigma_init)
         self.adjust = (float(k), float(d_min))
 
 
@@ -971,8 +1163,10 @@ HEADS: dict[str, type[Head]] = {
 
 def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = 2.0,
               d_min: float = 0.01) -> Head:
-    """Build a head by name (see HEADS); ValueError listing the names for an unknown one."""
+    """Build a head by name (see HEADS); ValueError listing the names for an unknown one.
+    k and d_min are eq. 8's and only the scale-adjusted head takes them."""
     if name not in HEADS:
         raise ValueError(f"unknown policy {name!r}; choose one of: {', '.join(HEADS)}")
-    check_discount_args(k, d_min)
-    return HEADS[name](act_dim, sigma_init=sigma_init, k=k, d_min=d_min)
+    if HEADS[name] is SATGaussianHead:
+        return SATGaussianHead(act_dim, sigma_init=sigma_init, k=k, d_min=d_min)
+    return HEADS[name](act_dim, sigma_init=sigma_init)

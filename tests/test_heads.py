@@ -4,12 +4,13 @@ import math
 
 import numpy as np
 import pytest
+import scipy.special
 import scipy.stats as st
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from policies import HEADS, BetaHead, _log_ndtr, _TanhTruncatedLogProb, make_head
+from policies import HEADS, BetaHead, _log_ndtr, _TanhTruncated, make_head
 from scale_adjust import discount
 
 ACT = 3
@@ -42,9 +43,9 @@ def test_log_prob_matches_scipy(name):
     elif name == "capg":
         ref = np.where(x <= -1, st.norm.logcdf((-1 - mu) / sigma),
                        np.where(x >= 1, st.norm.logsf((1 - mu) / sigma), st.norm.logpdf(x, mu, sigma)))
-    elif name == "beta":
+    elif name == "beta":  # the Beta density of y at y = expit(z), z the stored sample
         conc = torch.nn.functional.softplus(out_b + head.offset).numpy() + 1
-        ref = st.beta.logpdf(x, conc[:, :ACT], conc[:, ACT:])
+        ref = st.beta.logpdf(scipy.special.expit(x), conc[:, :ACT], conc[:, ACT:])
     elif name == "logit":
         ref = st.norm.logpdf(x, mu, sigma) - np.log1p(-np.tanh(x) ** 2)
     else:
@@ -241,35 +242,44 @@ def test_log_prob_gradients_match_central_differences(name, log_std, k):
 @pytest.mark.parametrize("numpy_on_cpu", [True, False])
 def test_fused_truncated_log_prob_equals_its_composition(name, dtype, numpy_on_cpu, monkeypatch):
     """The truncated heads' one-node log-prob against the same chain built from the public pieces
-    (tanh, exp, scale_adjust.discount, TruncatedNormal), values and gradients, hard outputs included;
-    both in numpy (the CPU path) and in torch (the path on other devices)."""
-    monkeypatch.setattr(_TanhTruncatedLogProb, "numpy_on_cpu", numpy_on_cpu)
+    (tanh, exp, scale_adjust.discount, TruncatedNormal), values and gradients, mu within 5e-3 of a
+    bound included; both in numpy (the CPU path) and in torch (the path on other devices). The
+    chain runs in float64 on the same inputs: in float32 its x - tanh(g) loses digits the fused node
+    keeps (tests/test_saturation.py checks saturated outputs against mpmath)."""
+    monkeypatch.setattr(_TanhTruncated, "numpy_on_cpu", numpy_on_cpu)
     torch.manual_seed(7)
     head = make_head(name, 4, k=2.0, d_min=0.01).to(dtype)
     with torch.no_grad():
         head.log_std.copy_(torch.tensor([-6.0, -1.0, 0.0, 2.0]))
-    out = torch.tensor([[0.0, 0.7, -3.0, 8.0], [12.0, -12.0, 1e-3, -0.2]], dtype=dtype, requires_grad=True)
+    out = torch.tensor([[0.0, 0.7, -3.0, 2.5], [3.0, -3.0, 1e-3, -0.2]], dtype=dtype, requires_grad=True)
     sample = head.sample(out.detach())
     fused = head.log_prob(out, sample)
     g_fused = torch.autograd.grad(fused.sum(), [out, head.log_std])
-    mu = torch.tanh(out)
-    sigma = head.log_std.exp() * (discount(mu, k=2.0, d_min=0.01) if name == "sa-tgaussian" else 1.0)
+    out64 = out.detach().double().requires_grad_(True)
+    log_std64 = head.log_std.detach().double().requires_grad_(True)
+    mu = torch.tanh(out64)
+    sigma = log_std64.exp() * (discount(mu, k=2.0, d_min=0.01) if name == "sa-tgaussian" else 1.0)
     from policies import TruncatedNormal
 
-    ref = TruncatedNormal(mu, sigma, -1.0, 1.0).log_prob(sample).sum(-1)
-    g_ref = torch.autograd.grad(ref.sum(), [out, head.log_std])
-    tol = dict(rtol=1e-4, atol=1e-4) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
-    assert torch.allclose(fused, ref, **tol)
+    ref = TruncatedNormal(mu, sigma, -1.0, 1.0).log_prob(sample.double()).sum(-1)
+    g_ref = torch.autograd.grad(ref.sum(), [out64, log_std64])
+    tol = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
+    assert fused.dtype == dtype and torch.allclose(fused.double(), ref, **tol)
     for a, b in zip(g_fused, g_ref):
-        assert torch.isfinite(a).all() and torch.allclose(a, b, **tol), (a, b)
+        assert a.dtype == dtype and torch.isfinite(a).all() and torch.allclose(a.double(), b, **tol), (a, b)
 
 
 def _ks_reference(name, head, out):
     """scipy's distribution of the stored sample, per dimension, for outputs `out` (1 x n_outputs)."""
     o = out[0].double().numpy()
-    if name == "beta":
+    if name == "beta":  # z = logit(y): F_z(z) = F_y(expit(z))
         conc = torch.nn.functional.softplus(out[0].double() + head.offset).numpy() + 1
-        return [st.beta(conc[i], conc[ACT + i]) for i in range(ACT)]
+
+        class LogitBeta:
+            def __init__(self, a, b):
+                self.cdf = lambda z: st.beta.cdf(scipy.special.expit(z), a, b)
+
+        return [LogitBeta(conc[i], conc[ACT + i]) for i in range(ACT)]
     sigma = head.log_std.detach().double().exp().numpy()
     if name in ("tgaussian", "sa-tgaussian"):
         mu = np.tanh(o)
@@ -310,8 +320,8 @@ def test_numpy_sampler_stays_inside_and_finite_at_hard_parameters(name):
         x = head.numpy_sampler()(out, rng)
         act = head.env_action(torch.from_numpy(x))
         assert np.isfinite(x).all() and ((act >= -1) & (act <= 1)).all(), (name, log_std)
-        if name in ("tgaussian", "sa-tgaussian", "beta"):
-            assert ((x >= -1) & (x <= 1)).all() if name != "beta" else ((x > 0) & (x < 1)).all()
+        if name in ("tgaussian", "sa-tgaussian"):
+            assert ((x >= -1) & (x <= 1)).all()
 
 
 @pytest.mark.parametrize("name", ["tgaussian", "sa-tgaussian"])
@@ -319,7 +329,7 @@ def test_numpy_sampler_stays_inside_and_finite_at_hard_parameters(name):
 def test_second_derivatives_refuse_rather_than_mislead(name, numpy_on_cpu, monkeypatch):
     """The closed-form backward has no graph of its own: a second derivative must fail loudly,
     not come out silently wrong."""
-    monkeypatch.setattr(_TanhTruncatedLogProb, "numpy_on_cpu", numpy_on_cpu)
+    monkeypatch.setattr(_TanhTruncated, "numpy_on_cpu", numpy_on_cpu)
     head = make_head(name, ACT)
     out = torch.zeros(2, ACT, requires_grad=True)
     (g,) = torch.autograd.grad(head.log_prob(out, head.sample(out.detach())).sum(), out, create_graph=True)

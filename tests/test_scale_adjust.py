@@ -2,6 +2,7 @@
 
 import math
 
+import mpmath as mp
 import numpy as np
 import pytest
 import torch
@@ -16,10 +17,13 @@ BOUNDS = [(-1.0, 1.0), (4.0, 4.5), (-3.0, 0.0)]
 
 
 def slow_discount(mu, lo, hi, k, d_min):
-    """Eq. 8 written out in plain Python with |mu - c| (independent of the torch code)."""
-    c, h = (hi + lo) / 2, (hi - lo) / 2
-    inner = abs(h ** k - abs(mu - c) ** k)
-    return inner ** (1 / k) / h * (1 - d_min) + d_min
+    """Eq. 8 written out with |mu - c| in 50-digit mpmath (independent of the array code; plain
+    floats lose 1 - |mu|^k to rounding within an ulp or two of a bound)."""
+    with mp.workdps(50):
+        mu, lo, hi, k, d_min = (mp.mpf(float(v)) for v in (mu, lo, hi, k, d_min))
+        c, h = (hi + lo) / 2, (hi - lo) / 2
+        inner = abs(h**k - abs(mu - c) ** k)
+        return float(inner ** (1 / k) / h * (1 - d_min) + d_min)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
