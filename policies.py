@@ -826,8 +826,8 @@ class GBoundsHead(GaussianHead):
 
     def action_std(self, out):
         # 2 sqrt(p (1 - p)) for p = P(sample >= 0), from the smaller of p and 1 - p: the larger
-        # rounds to 1 long before the std is 0
-        q = torch.special.ndtr(-out.abs() / self.sigma(out))
+        # rounds to 1 long before the std is 0 (and torch's ndtr, (1 + erf) / 2, loses the tail)
+        q = torch.special.erfc(out.abs() / (_SQRT2 * self.sigma(out))) / 2
         return 2 * torch.sqrt(q * (1 - q))
 
 
@@ -1039,7 +1039,9 @@ class _TanhTruncated(torch.autograd.Function):
     dimensions: out -> (mu, sigma') of eq. 6-8 (_tanh_truncated_params) -> TruncatedNormal(mu,
     sigma', -1, 1).log_prob(x) (or its entropy), with the closed-form chain back to out and log_std.
     At a minibatch of 64 x 6 the cost is per op, so the chain is one node, computed in numpy for CPU
-    tensors (a third of torch's cost per op there, see array_ops). x (the stored sample) gets no
+    tensors (a third of torch's cost per op there, see array_ops). It runs in float64 whatever the
+    input dtype: a float32 location has ~3e-8 of resolution near 0.5, which at the scales a policy
+    reaches (exp(-10)) would be 1e-3 scales of error in every log-prob. x (the stored sample) gets no
     gradient.
     """
 
@@ -1048,9 +1050,10 @@ class _TanhTruncated(torch.autograd.Function):
     @staticmethod
     def forward(ctx, out, log_std, x, adjust, entropy):
         numpy = out.device.type == "cpu" and _TanhTruncated.numpy_on_cpu
+        ctx.dtypes = (out.dtype, log_std.dtype)
+        out, log_std, x = (None if t is None else t.detach().double() for t in (out, log_std, x))
         if numpy:
-            out, log_std = out.detach().numpy(), log_std.detach().numpy()
-            x = None if x is None else x.detach().numpy()
+            out, log_std, x = (None if t is None else t.numpy() for t in (out, log_std, x))
         xp = ops(out)
         params = _tanh_truncated_params(out, log_std, adjust)
         s, _, sn, _, _, _, sigma = params
@@ -1065,14 +1068,15 @@ class _TanhTruncated(torch.autograd.Function):
         ctx.numpy, ctx.entropy, ctx.adjust = numpy, entropy, adjust
         ctx.saved = (params, parts)  # not tensors: as attributes
         value = value.sum(-1)
-        return torch.from_numpy(value) if numpy else value
+        return (torch.from_numpy(value) if numpy else value).to(ctx.dtypes[0])
 
     @staticmethod
     @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         params, parts = ctx.saved
+        grad = grad.detach().double()
         if ctx.numpy:
-            grad = grad.detach().numpy()
+            grad = grad.numpy()
         grad = grad[..., None]
         if ctx.entropy:
             g_mu, g_sigma = grad * parts[0], grad * parts[1]
@@ -1081,7 +1085,7 @@ class _TanhTruncated(torch.autograd.Function):
         g_out, g_log_std = _tanh_truncated_chain(params, ctx.adjust, g_mu, g_sigma)
         if ctx.numpy:
             g_out, g_log_std = torch.from_numpy(g_out), torch.from_numpy(g_log_std)
-        return g_out, g_log_std, None, None, None
+        return g_out.to(ctx.dtypes[0]), g_log_std.to(ctx.dtypes[1]), None, None, None
 
 
 class TGaussianHead(Head):
