@@ -226,6 +226,15 @@ def _k_log_prob(loc, scale, low, high, x, grad=True):
     g_mu = c.s * (c.dm - d) / scale
     direct = -1 + xi * xi + c.b * c.pb - c.a * c.pa  # no b^2 terms away from the tail
     g_sigma = torch.where(c.tail, c.v1 - 2 - d * (2 * c.b - d), direct) / scale
+    if grad:
+        # Nearly uniform (w <= 1): P_a and P_b are ~1/w and their difference is what is left, so
+        # the derivatives come from d/dmu' = (x' - E x')/sigma and d/dsigma = (x'^2 - E x'^2)/sigma
+        # with the moments of y = x' - mid by Gauss-Legendre, where nothing large cancels.
+        narrow, e1, var_y = _narrow_moments(c)
+        y_x = c.w / 2 - d
+        dy = y_x - e1
+        g_mu = torch.where(narrow, c.s * dy / scale, g_mu)
+        g_sigma = torch.where(narrow, ((c.a + c.b) * dy + y_x * y_x - var_y - e1 * e1) / scale, g_sigma)
     g_x = -c.s * xi / scale
     zero = torch.zeros_like(lp)
     return (torch.where(inside, lp, -math.inf), torch.where(inside, g_mu, zero),
@@ -593,6 +602,14 @@ class TruncatedNormal(Distribution):
             self._inside = bool(((self.loc >= self.low) & (self.loc <= self.high)).all())
         return self._inside
 
+    @property
+    def _wide(self) -> bool:
+        """Whether the bounds are more than a scale apart everywhere; nearer, the fast log-prob's
+        derivatives cancel (see _k_log_prob)."""
+        if not hasattr(self, "_wide_"):
+            self._wide_ = bool(((self.high - self.low) > self.scale).all())
+        return self._wide_
+
     def rsample(self, sample_shape=torch.Size()):
         shape = self._extended_shape(sample_shape)
         u = torch.rand(shape, dtype=torch.float64, device=self.loc.device)
@@ -606,7 +623,7 @@ class TruncatedNormal(Distribution):
         if self._validate_args:
             self._validate_sample(value)
         value = torch.as_tensor(value, dtype=self.loc.dtype)
-        if self._loc_inside:
+        if self._loc_inside and self._wide:
             return _FastLogProb.apply(self.loc, self.scale, self.low, self.high, value)
         return self._apply(_k_log_prob, value)
 

@@ -351,3 +351,21 @@ def test_fast_path_agrees_with_general_path(dtype):
     assert torch.allclose(f, g, atol=1e-5 if dtype == torch.float32 else 1e-10)
     for a, b in zip(gf, gg):
         assert torch.allclose(a, b, rtol=1e-3 if dtype == torch.float32 else 1e-6, atol=1e-3)
+
+
+def test_log_prob_gradients_exact_when_nearly_uniform():
+    """scale >> high - low: P_a and P_b are ~1/w and nearly cancel in the textbook derivatives (they were
+    1e-4 off, relative to the gradient's size); within 1e-10 of it against mpmath, both paths (loc
+    inside the bounds and outside)."""
+    worst = 0.0
+    for (lo, hi), mu, sg in itertools.product([(4.0, 4.5), (-1.0, 1.0)], [-1.0, 0.0, 0.3, 4.2, 10.0],
+                                               [1e2, 1e3]):
+        m, s, l, h = R.mpf(mu, sg, lo, hi)
+        for q in (0.0, 0.1, 0.5, 0.9, 1.0):
+            x = lo + (hi - lo) * q
+            loc, scale, d = make(mu, sg, lo, hi, torch.float64, grad=True)
+            d.log_prob(torch.tensor(x, dtype=torch.float64)).backward()
+            g_mu, g_sg = (float(v) for v in R.grad(R.log_prob, m, s, l, h, mp.mpf(x)))
+            size = max(abs(g_mu), abs(g_sg))
+            worst = max(worst, abs(loc.grad.item() - g_mu) / size, abs(scale.grad.item() - g_sg) / size)
+    assert worst < 1e-10, worst
