@@ -14,3 +14,16 @@ def test_committed_table_matches_what_the_script_makes(tmp_path):
     table1.main([str(RESULTS / "runs"), "--out", str(tmp_path)])
     for name in ("table1.md", "table1.csv"):
         assert (tmp_path / name).read_text() == (RESULTS / name).read_text(), name
+
+
+@pytest.mark.skipif(not (RESULTS / "runs").is_dir(), reason="no committed results")
+def test_committed_summaries_carry_no_machine_paths():
+    """run_dir is relative to --logdir: a committed summary says nothing of the machine it ran on."""
+    import json
+
+    summaries = sorted((RESULTS / "runs").glob("*/summary.json"))
+    assert summaries
+    for p in summaries:
+        s = json.loads(p.read_text())
+        assert s["run_dir"] == p.parent.name, p
+        assert not [v for v in s.values() if isinstance(v, str) and v.startswith(("/", "~"))], p
