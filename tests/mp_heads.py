@@ -10,8 +10,9 @@ import mp_reference as R
 
 
 def tanh_truncated(g, log_std, adjust):
-    """(mu, sigma') of the tgaussian (adjust None) or sa-tgaussian (adjust (k, d_min)) head."""
-    g, log_std = mp.mpf(float(g)), mp.mpf(float(log_std))
+    """(mu, sigma') of the tgaussian (adjust None) or sa-tgaussian (adjust (k, d_min)) head; g and log_std
+    are Python or mpmath numbers (mpf keeps mp.diff's perturbations, which float() would round away)."""
+    g, log_std = mp.mpf(g), mp.mpf(log_std)
     mu, sigma = mp.tanh(g), mp.exp(log_std)
     if adjust is not None:
         k, d_min = (mp.mpf(v) for v in adjust)
