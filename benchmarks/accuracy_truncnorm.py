@@ -1,4 +1,4 @@
-"""Accuracy of policies.TruncatedNormal on the hard grid, against 80-digit mpmath.
+"""Accuracy of truncated_normal.TruncatedNormal on the hard grid, against 80-digit mpmath.
 
 Prints the worst error of log_prob, cdf, entropy and variance per dtype beside the tolerance
 the tests enforce, and two baselines on the same grid: eq. 2 transcribed literally, and the

@@ -12,7 +12,7 @@ import torch
 from torch.distributions import Normal
 
 from plots import style
-from policies import TruncatedNormal
+from truncated_normal import TruncatedNormal
 from scale_adjust import discount
 
 LOW, HIGH = -1.0, 1.0  # the paper rescales every task's actions to (-1, 1)

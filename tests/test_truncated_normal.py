@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as hs
 
 import mp_reference as R
-from policies import TruncatedNormal
+from truncated_normal import TruncatedNormal
 
 LOCS = [-10.0, -3.0, -1.0, -0.2, 0.0, 0.3, 1.0, 3.0, 10.0]
 SCALES = [1e-4, 1e-3, 1e-2, 0.1, 0.5, 1.0, 10.0, 1e3]
@@ -317,7 +317,7 @@ def test_property_random_parameters(mu, log_sigma, lo, width, q):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_fast_path_agrees_with_general_path(dtype):
     """loc inside the bounds takes the fast kernels; they must equal the general ones."""
-    import policies as P
+    import truncated_normal as P
 
     torch.manual_seed(3)
     loc = (torch.rand(200, dtype=dtype) * 2 - 1)
