@@ -99,6 +99,16 @@ class Head(nn.Module):
     the paper's state-independent learnable log-scale, initialised to log(sigma_init).
     """
 
+    # What the rest of the project knows of a head (sweeps, plots, --help, README's table):
+    name = ""  # its --policy name, set by @register_head
+    label = ""  # the paper's spelling, in tables and legends
+    source = ""  # where it comes from, for README's table
+    draws = ""  # stored sample -> env action, for README's table
+    likelihood = ""  # what log_prob is, for README's table
+    color = "k"  # in every figure
+    takes_k_dmin = False  # whether eq. 8's k and d_min apply (they then split runs into variants)
+    diagnostic = False  # a diagnostic (GBounds), not one of Table 1's methods
+
     has_log_std = True
     noise = "normal"  # the standard noise transform() takes: "normal" or "uniform" (float64)
     sample_in_float64 = False  # whether the draw runs in float64 (else in the actor output's dtype)
@@ -145,8 +155,12 @@ class Head(nn.Module):
 
         The parameters are read now and frozen, as they are during a rollout (the trainer's
         MLP.numpy_forward does the same): at batch 1 torch's per-op overhead (~1.5 us an op here)
-        would be most of the cost of a step.
+        would be most of the cost of a step. A head that defines only sample() (no params and
+        transform) gets a draw that calls it (torch's generator then gives the noise).
         """
+        if type(self).transform is Head.transform:  # a head with only sample(): its own draw, in torch
+            return lambda out, rng=None, noise=None: self.sample(
+                torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)).numpy()
         log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
         normal, act_dim = self.noise == "normal", self.act_dim
 
@@ -181,11 +195,38 @@ class Head(nn.Module):
         raise NotImplementedError
 
 
+HEADS: dict[str, type[Head]] = {}
+"""Every head by its --policy name, in the order tables and legends show them. A head is one class,
+registered once with @register_head; the trainer's --policy, the sweep's methods, the plots' labels
+and colours and README's table of heads all follow from this."""
+
+
+def register_head(name: str):
+    """Class decorator: make a Head subclass available as --policy NAME (and to sweeps and plots)."""
+
+    def register(cls):
+        if not (isinstance(cls, type) and issubclass(cls, Head)):
+            raise TypeError(f"register_head({name!r}) takes a Head subclass, not {cls!r}")
+        if name in HEADS and HEADS[name] is not cls:
+            raise ValueError(f"a head named {name!r} is already registered ({HEADS[name].__name__})")
+        cls.name = name
+        HEADS[name] = cls
+        return cls
+
+    return register
+
+
+@register_head("gaussian")
 class GaussianHead(Head):
     """Gaussian policy with clipping at the env (the paper's "Gaussian", CleanRL's PPO).
 
     The log-prob is that of the unclipped sample, as in CleanRL.
     """
+
+    label = "Gaussian"
+    draws = "x ~ N(mu, sigma), action clip(x, -1, 1)"
+    likelihood = "Gaussian density of the unclipped x (CleanRL)"
+    color = "#d62728"
 
     def params(self, out, log_std):
         return out, ops(out).exp(log_std)
@@ -220,6 +261,7 @@ class GaussianHead(Head):
         return _clipped_normal_std(out, self.sigma(out))
 
 
+@register_head("capg")
 class CAPGHead(GaussianHead):
     """Clipped-action policy gradient (Fujita & Maeda 2018; the paper's "CAPG").
 
@@ -227,6 +269,12 @@ class CAPGHead(GaussianHead):
     log Phi((l - mu)/sigma) where the sample is <= l, log(1 - Phi((u - mu)/sigma)) where
     it is >= u, the Gaussian log-density in between. Entropy is the unclipped Gaussian's.
     """
+
+    label = "CAPG"
+    source = "Fujita & Maeda 2018"
+    draws = "as gaussian"
+    likelihood = "mass of the clipped action: log Phi((l-mu)/sigma) at l, log(1-Phi((u-mu)/sigma)) at u, density inside"
+    color = "#ff7f0e"
 
     def log_prob(self, out, sample):
         sigma = self.sigma(out)
@@ -236,20 +284,91 @@ class CAPGHead(GaussianHead):
         return torch.where(sample.abs() >= 1.0, _log_ndtr(clipped), inner).sum(-1)
 
 
-class GBoundsHead(GaussianHead):
-    """The paper's "GBounds" diagnostic: a Gaussian whose env action is the bound on the
-    side of the sample, sign(sample), so that aBAR is 100%. Log-prob as the Gaussian's."""
+@register_head("beta")
+class BetaHead(Head):
+    """Beta policy on [-1, 1] (Chou et al. 2017; the paper's "Beta").
+
+    alpha, beta = softplus(.) + 1 from 2 * act_dim actor outputs, offset so that at zero
+    output alpha = beta = a0 with std 1/sqrt(2 a0 + 1) = sigma_init on [-1, 1]
+    (a0 = 1.5 for 0.5). With alpha, beta >= 1 that std cannot reach 1/sqrt(3), hence
+    the error for larger sigma_init. The scale reported for logging is the action std
+    (Beta has no scale parameter).
+
+    The stored sample is z = logit(y), y ~ Beta(alpha, beta) and action 2y - 1 = tanh(z/2): y
+    itself rounds to 0 or 1 (float32) at saturated outputs, where its density is 0 or infinite,
+    while z keeps every draw distinct and its likelihood exact. log_prob is the Beta log-density
+    of y at y = expit(z), formed from z (log y = -softplus(-z)), in float64 (float32 lgamma costs
+    ~2e-5 at alpha ~ 50); the draw is the inverse CDF of uniforms (scipy's betaincinv: torch has
+    none, so torch tensors go through numpy on the CPU).
+    """
+
+    label = "Beta"
+    source = "Chou et al. 2017"
+    draws = "z = logit(y), y ~ Beta(alpha, beta), action 2y - 1"
+    likelihood = "Beta density of y, formed from z; alpha, beta = softplus(.) + 1"
+    color = "#2ca02c"
+
+    has_log_std = False
+    noise = "uniform"
+    sample_in_float64 = True
+
+    def __init__(self, act_dim, sigma_init=0.5):
+        super().__init__(act_dim, sigma_init)
+        if sigma_init >= 1 / math.sqrt(3):
+            raise ValueError(
+                f"the beta head needs sigma_init < 1/sqrt(3) = {1 / math.sqrt(3):.4f}: with "
+                f"alpha, beta >= 1 its std on [-1, 1] cannot reach {sigma_init} (use e.g. 0.5)")
+        self.n_outputs = 2 * act_dim
+        a0 = (1 / sigma_init ** 2 - 1) / 2
+        self.offset = math.log(math.expm1(a0 - 1))  # softplus^-1(a0 - 1)
+
+    def params(self, out, log_std=None):
+        xp = ops(out)
+        conc = xp.softplus(out + self.offset) + 1
+        return conc[..., : self.act_dim], conc[..., self.act_dim:]
+
+    def transform(self, params, u):
+        if isinstance(u, torch.Tensor):
+            x = self.transform(tuple(p.cpu().numpy() for p in params), u.cpu().numpy())
+            return torch.from_numpy(x).to(u.device)
+        a, b = params
+        # the quantile on u's side of the median, taken from whichever tail keeps its digits:
+        # 1 - Y ~ Beta(beta, alpha), so logit(Y_u) = -logit of that distribution's (1 - u)-quantile
+        lower = u < 0.5
+        q = scipy.special.betaincinv(np.where(lower, a, b), np.where(lower, b, a),
+                                     np.maximum(np.minimum(u, 1 - u), np.finfo(u.dtype).tiny))
+        z = np.log(q) - np.log1p(-q)
+        return np.where(lower, z, -z)
+
+    def dist(self, out):
+        """Beta distribution of y = (action + 1) / 2, float64."""
+        a, b = self.params(out.double())
+        return Beta(a, b, validate_args=False)
 
     def env_action(self, sample):
-        return torch.where(sample >= 0, 1.0, -1.0).to(sample.dtype)
+        return torch.tanh(sample / 2)
+
+    def log_prob(self, out, sample):
+        a, b = self.params(out.double())
+        z = sample.double()
+        log_y, log_1my = -TorchOps.softplus(-z), -TorchOps.softplus(z)
+        lbeta = torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+        return ((a - 1) * log_y + (b - 1) * log_1my - lbeta).sum(-1).to(out.dtype)
+
+    def entropy(self, out):
+        return self.dist(out).entropy().sum(-1).to(out.dtype)
+
+    def deterministic(self, out):
+        return (2 * self.dist(out).mean - 1).to(out.dtype)
+
+    def scale(self, out):
+        return self.action_std(out)
 
     def action_std(self, out):
-        # 2 sqrt(p (1 - p)) for p = P(sample >= 0), from the smaller of p and 1 - p: the larger
-        # rounds to 1 long before the std is 0 (and torch's ndtr, (1 + erf) / 2, loses the tail)
-        q = torch.special.erfc(out.abs() / (_SQRT2 * self.sigma(out))) / 2
-        return 2 * torch.sqrt(q * (1 - q))
+        return (2 * self.dist(out).stddev).to(out.dtype)
 
 
+@register_head("logit")
 class LogitHead(GaussianHead):
     """Tanh-squashed Gaussian (SAC's squashing; the paper's "Logit", a logit-normal).
 
@@ -259,6 +378,12 @@ class LogitHead(GaussianHead):
     that of tanh(x), both expectations over x ~ N(mu, sigma) by quadrature (_logit_moments,
     deterministic and differentiable); the deterministic action is tanh(mu), the median.
     """
+
+    label = "Logit"
+    source = "SAC's tanh squashing"
+    draws = "x ~ N(mu, sigma), action tanh(x)"
+    likelihood = "Gaussian density minus the stable log(1 - tanh(x)^2)"
+    color = "#9467bd"
 
     @staticmethod
     def _log_jac(x):
@@ -327,83 +452,6 @@ def _logit_moments(out, log_std, log_jac=True, std=True):
             wide_std = (1 - e_sech2 - mean * mean).clamp(min=0).sqrt()
             a_std = torch.where(wide, wide_std, a_std if a_std is not None else 0.0)
     return (None if e_lj is None else e_lj.to(out.dtype)), (None if a_std is None else a_std.to(out.dtype))
-
-
-class BetaHead(Head):
-    """Beta policy on [-1, 1] (Chou et al. 2017; the paper's "Beta").
-
-    alpha, beta = softplus(.) + 1 from 2 * act_dim actor outputs, offset so that at zero
-    output alpha = beta = a0 with std 1/sqrt(2 a0 + 1) = sigma_init on [-1, 1]
-    (a0 = 1.5 for 0.5). With alpha, beta >= 1 that std cannot reach 1/sqrt(3), hence
-    the error for larger sigma_init. The scale reported for logging is the action std
-    (Beta has no scale parameter).
-
-    The stored sample is z = logit(y), y ~ Beta(alpha, beta) and action 2y - 1 = tanh(z/2): y
-    itself rounds to 0 or 1 (float32) at saturated outputs, where its density is 0 or infinite,
-    while z keeps every draw distinct and its likelihood exact. log_prob is the Beta log-density
-    of y at y = expit(z), formed from z (log y = -softplus(-z)), in float64 (float32 lgamma costs
-    ~2e-5 at alpha ~ 50); the draw is the inverse CDF of uniforms (scipy's betaincinv: torch has
-    none, so torch tensors go through numpy on the CPU).
-    """
-
-    has_log_std = False
-    noise = "uniform"
-    sample_in_float64 = True
-
-    def __init__(self, act_dim, sigma_init=0.5):
-        super().__init__(act_dim, sigma_init)
-        if sigma_init >= 1 / math.sqrt(3):
-            raise ValueError(
-                f"the beta head needs sigma_init < 1/sqrt(3) = {1 / math.sqrt(3):.4f}: with "
-                f"alpha, beta >= 1 its std on [-1, 1] cannot reach {sigma_init} (use e.g. 0.5)")
-        self.n_outputs = 2 * act_dim
-        a0 = (1 / sigma_init ** 2 - 1) / 2
-        self.offset = math.log(math.expm1(a0 - 1))  # softplus^-1(a0 - 1)
-
-    def params(self, out, log_std=None):
-        xp = ops(out)
-        conc = xp.softplus(out + self.offset) + 1
-        return conc[..., : self.act_dim], conc[..., self.act_dim:]
-
-    def transform(self, params, u):
-        if isinstance(u, torch.Tensor):
-            x = self.transform(tuple(p.cpu().numpy() for p in params), u.cpu().numpy())
-            return torch.from_numpy(x).to(u.device)
-        a, b = params
-        # the quantile on u's side of the median, taken from whichever tail keeps its digits:
-        # 1 - Y ~ Beta(beta, alpha), so logit(Y_u) = -logit of that distribution's (1 - u)-quantile
-        lower = u < 0.5
-        q = scipy.special.betaincinv(np.where(lower, a, b), np.where(lower, b, a),
-                                     np.maximum(np.minimum(u, 1 - u), np.finfo(u.dtype).tiny))
-        z = np.log(q) - np.log1p(-q)
-        return np.where(lower, z, -z)
-
-    def dist(self, out):
-        """Beta distribution of y = (action + 1) / 2, float64."""
-        a, b = self.params(out.double())
-        return Beta(a, b, validate_args=False)
-
-    def env_action(self, sample):
-        return torch.tanh(sample / 2)
-
-    def log_prob(self, out, sample):
-        a, b = self.params(out.double())
-        z = sample.double()
-        log_y, log_1my = -TorchOps.softplus(-z), -TorchOps.softplus(z)
-        lbeta = torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
-        return ((a - 1) * log_y + (b - 1) * log_1my - lbeta).sum(-1).to(out.dtype)
-
-    def entropy(self, out):
-        return self.dist(out).entropy().sum(-1).to(out.dtype)
-
-    def deterministic(self, out):
-        return (2 * self.dist(out).mean - 1).to(out.dtype)
-
-    def scale(self, out):
-        return self.action_std(out)
-
-    def action_std(self, out):
-        return (2 * self.dist(out).stddev).to(out.dtype)
 
 
 def _tanh_truncated_params(out, log_std, adjust):
@@ -507,6 +555,7 @@ class _TanhTruncated(torch.autograd.Function):
         return g_out.to(ctx.dtypes[0]), g_log_std.to(ctx.dtypes[1]), None, None, None
 
 
+@register_head("tgaussian")
 class TGaussianHead(Head):
     """Truncated Gaussian policy (the paper's "TGaussian", eq. 6).
 
@@ -516,6 +565,12 @@ class TGaussianHead(Head):
     draw is the inverse CDF (eq. 5) of uniforms, in float64; log_prob and entropy are one
     autograd node each from the actor output and the log-scale (_TanhTruncated).
     """
+
+    label = "TGaussian"
+    source = "eq. 2-6"
+    draws = "a ~ TruncatedNormal(tanh(g), sigma, -1, 1)"
+    likelihood = "truncated normal density"
+    color = "#5b9bd5"
 
     adjust = None  # (k, d_min) of eq. 8 for the scale-adjusted subclass
     noise = "uniform"
@@ -558,6 +613,7 @@ class TGaussianHead(Head):
             return (params[-1] * variance_std(alpha, beta).sqrt()).expand_as(out).to(out.dtype)
 
 
+@register_head("sa-tgaussian")
 class SATGaussianHead(TGaussianHead):
     """Scale-adjusted truncated Gaussian (the paper's "SA-TGaussian", eq. 7-8).
 
@@ -565,21 +621,39 @@ class SATGaussianHead(TGaussianHead):
     distance to the nearer bound; the paper's defaults k = 2, d_min = 0.01.
     """
 
+    label = "SA-TGaussian"
+    source = "eq. 7-8"
+    draws = "as tgaussian with sigma' = sigma d(mu) (`--k 2 --d-min 0.01`)"
+    likelihood = "truncated normal density"
+    color = "#08306b"
+    takes_k_dmin = True
+
     def __init__(self, act_dim, sigma_init=0.5, k=2.0, d_min=0.01):
         check_discount_args(k, d_min)
         super().__init__(act_dim, sigma_init)
         self.adjust = (float(k), float(d_min))
 
 
-HEADS: dict[str, type[Head]] = {
-    "gaussian": GaussianHead,
-    "capg": CAPGHead,
-    "beta": BetaHead,
-    "logit": LogitHead,
-    "tgaussian": TGaussianHead,
-    "sa-tgaussian": SATGaussianHead,
-    "gbounds": GBoundsHead,
-}
+@register_head("gbounds")
+class GBoundsHead(GaussianHead):
+    """The paper's "GBounds" diagnostic: a Gaussian whose env action is the bound on the
+    side of the sample, sign(sample), so that aBAR is 100%. Log-prob as the Gaussian's."""
+
+    label = "GBounds"
+    source = "diagnostic"
+    draws = "x ~ N(mu, sigma), action sign(x): always a bound"
+    likelihood = "Gaussian density"
+    color = "#7f7f7f"
+    diagnostic = True
+
+    def env_action(self, sample):
+        return torch.where(sample >= 0, 1.0, -1.0).to(sample.dtype)
+
+    def action_std(self, out):
+        # 2 sqrt(p (1 - p)) for p = P(sample >= 0), from the smaller of p and 1 - p: the larger
+        # rounds to 1 long before the std is 0 (and torch's ndtr, (1 + erf) / 2, loses the tail)
+        q = torch.special.erfc(out.abs() / (_SQRT2 * self.sigma(out))) / 2
+        return 2 * torch.sqrt(q * (1 - q))
 
 
 def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = 2.0,
@@ -588,6 +662,15 @@ def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = 2.0,
     k and d_min are eq. 8's and only the scale-adjusted head takes them."""
     if name not in HEADS:
         raise ValueError(f"unknown policy {name!r}; choose one of: {', '.join(HEADS)}")
-    if HEADS[name] is SATGaussianHead:
-        return SATGaussianHead(act_dim, sigma_init=sigma_init, k=k, d_min=d_min)
-    return HEADS[name](act_dim, sigma_init=sigma_init)
+    cls = HEADS[name]
+    if cls.takes_k_dmin:
+        return cls(act_dim, sigma_init=sigma_init, k=k, d_min=d_min)
+    return cls(act_dim, sigma_init=sigma_init)
+
+
+def heads_table() -> str:
+    """README's table of the heads, from the registry (a test keeps README's copy equal to it)."""
+    rows = ["| `--policy` | paper's name | stored sample -> env action | log-likelihood |", "|---|---|---|---|"]
+    rows += [f"| `{n}` | {c.label}{f' ({c.source})' if c.source else ''} | {c.draws} | {c.likelihood} |"
+             for n, c in HEADS.items()]
+    return "\n".join(rows)

@@ -8,7 +8,10 @@ run's summary.json back into the same method, so both read this one table.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence, Set
 from dataclasses import dataclass
+
+from policies import HEADS
 
 # Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5,
 # SA-TGaussian k = 2, d_min = 0.01, entropy coefficient 0 as in CleanRL.
@@ -25,27 +28,61 @@ class Method:
     label: str  # what tables and figures print (the paper's spelling)
     policy: str  # the trainer's --policy head
     ent_coef: float = ENT_COEF
+    color: str = "k"  # in every figure
 
 
-METHODS: dict[str, Method] = {
-    m.slug: m
-    for m in [
-        Method("gaussian", "Gaussian", "gaussian"),
-        Method("capg", "CAPG", "capg"),
-        Method("beta", "Beta", "beta"),
-        Method("logit", "Logit", "logit"),
-        Method("tgaussian", "TGaussian", "tgaussian"),
-        Method("sa-tgaussian", "SA-TGaussian", "sa-tgaussian"),
-        Method("gentmax", "GEntmax", "gaussian", GENTMAX_ENT_COEF),
-        Method("gbounds", "GBounds", "gbounds"),
-    ]
-}
-LABELS = [m.label for m in METHODS.values()]  # the display order of every table and legend
-TABLE1_LABELS = LABELS[:6]
+# Methods that are a head with other hyperparameters; every registered head is a method of its own.
+GENTMAX = Method("gentmax", "GEntmax", "gaussian", GENTMAX_ENT_COEF, "#e377c2")
 
-# Only the scale-adjusted head reads k and d_min; for the others they are ignored,
-# so they must not split runs of one method into several groups.
-USES_K_DMIN = {"sa-tgaussian"}
+
+def _methods() -> dict[str, Method]:
+    """Table 1's heads in registry order, then GEntmax, then the diagnostic heads (GBounds): the
+    display order of every table and legend."""
+    heads = [Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if not cls.diagnostic]
+    diagnostics = [Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if cls.diagnostic]
+    return {m.slug: m for m in [*heads, GENTMAX, *diagnostics]}
+
+
+class _Live:
+    """A read-only view computed from the head registry at each use, so that a head registered after
+    this module was imported (a user's, or a test's) is a method everywhere at once."""
+
+    def __init__(self, make):
+        self._make = make
+
+    def __iter__(self):
+        return iter(self._make())
+
+    def __len__(self):
+        return len(self._make())
+
+    def __contains__(self, item):
+        return item in self._make()
+
+    def __repr__(self):
+        return repr(self._make())
+
+
+class _LiveMapping(_Live, Mapping):
+    def __getitem__(self, key):
+        return self._make()[key]
+
+
+class _LiveSequence(_Live, Sequence):
+    def __getitem__(self, i):
+        return self._make()[i]
+
+
+class _LiveSet(_Live, Set):
+    pass
+
+
+METHODS: Mapping[str, Method] = _LiveMapping(_methods)
+LABELS: Sequence[str] = _LiveSequence(lambda: [m.label for m in _methods().values()])
+TABLE1_LABELS: Sequence[str] = _LiveSequence(
+    lambda: [cls.label for cls in HEADS.values() if not cls.diagnostic])
+# Only heads that read k and d_min split runs by them; for the others they are ignored.
+USES_K_DMIN: Set[str] = _LiveSet(lambda: {name for name, cls in HEADS.items() if cls.takes_k_dmin})
 
 
 def method_of(summary: dict) -> Method:

@@ -10,18 +10,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only; no display on CI or the cluster
 import matplotlib.pyplot as plt
 
-# The paper draws the Gaussian red and the truncated Gaussians blue (Fig. 1, 2, 4);
-# the scale-adjusted one darker than the plain one (Fig. 2).
-COLORS = {
-    "Gaussian": "#d62728",
-    "CAPG": "#ff7f0e",
-    "Beta": "#2ca02c",
-    "Logit": "#9467bd",
-    "TGaussian": "#5b9bd5",
-    "SA-TGaussian": "#08306b",
-    "GEntmax": "#e377c2",
-    "GBounds": "#7f7f7f",
-}
+from variants import METHODS
+
 BOUND_STYLE = {"color": "k", "linestyle": "--", "linewidth": 0.8}
 PANEL = (3.2, 2.6)  # inches per subplot
 # fontTools, subsetting fonts into the PDF, warns about DejaVu's 1970s file dates.
@@ -41,7 +31,9 @@ plt.rcParams.update(
 
 
 def color(label: str) -> str:
-    return COLORS.get(label, "k")
+    """A method's colour: each head's class carries its own (the paper draws the Gaussian red and the
+    truncated Gaussians blue, Fig. 1, 2, 4, the scale-adjusted one darker, Fig. 2)."""
+    return next((m.color for m in METHODS.values() if m.label == label), "k")
 
 
 def subplots(n: int, ncols: int = 4, **kw):
