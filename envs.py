@@ -7,7 +7,9 @@ another; `--env-backend envpool` steps MuJoCo tasks in envpool's C++ threads. Ei
 its own normalisation statistics, as in CleanRL.
 """
 
+import ctypes.util
 import importlib
+import os
 import re
 import sys
 
@@ -89,7 +91,7 @@ class OneSampleRunningMeanStd(gym.wrappers.utils.RunningMeanStd):
         self.mean, self.var, self.count = one_sample_update(self.mean, self.var, self.count, x[0])
 
 
-def make_raw_env(env_id: str) -> gym.Env:
+def make_raw_env(env_id: str, render_mode: str | None = None) -> gym.Env:
     """gym.make with errors that name the fix, and the action-space checks this trainer needs."""
     prefix = next((p for p in ENV_PROVIDERS if env_id.startswith(p)), None)
     if prefix:  # importing the provider registers its envs (CleanRL does this for dm_control)
@@ -101,7 +103,7 @@ def make_raw_env(env_id: str) -> gym.Env:
                 f"environment {env_id!r} needs a package that is not installed ({e}): {fix}"
             ) from e
     try:
-        env = gym.make(env_id)
+        env = gym.make(env_id, render_mode=render_mode)
     except gym.error.UnregisteredEnv as e:
         raise ConfigError(
             f"unknown environment {env_id!r}: {e} (gymnasium.pprint_registry() lists the known ids)"
@@ -139,15 +141,52 @@ def check_action_space(env_id: str, space: gym.Space) -> None:
         )
 
 
-def make_env(env_id: str, gamma: float):
-    """CleanRL's wrapper stack, with RescaleAction to [-1, 1] where CleanRL has ClipAction.
+VIDEO_FIX = 'pip install -e ".[video]"'
+
+
+def headless_gl() -> str | None:
+    """MUJOCO_GL for rendering without a display, unless the user has chosen one: EGL where libEGL is
+    installed (Mesa's renders on a CPU-only machine), else OSMesa. Without it, gymnasium tries GLFW first,
+    which needs a display. Only the library's presence is probed: loading a backend in this process would
+    fix PyOpenGL's platform, and a failed EGL probe could then not fall back to OSMesa."""
+    if "MUJOCO_GL" not in os.environ:
+        for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
+            if ctypes.util.find_library(library):
+                os.environ["MUJOCO_GL"] = backend
+                break
+    return os.environ.get("MUJOCO_GL")
+
+
+def recorded(env_id: str, video_dir: str, name_prefix: str, episode_trigger=None) -> gym.Env:
+    """The raw env under gymnasium's RecordVideo (mp4 files in video_dir; by default on its capped cubic
+    schedule, episodes 0, 1, 8, 27, ..., 1000, 2000, ..., which is CleanRL's)."""
+    try:
+        import moviepy  # noqa: F401  (RecordVideo's encoder; checked here to name this project's extra)
+    except ImportError as e:
+        raise ConfigError(f"--capture-video needs moviepy, which is not installed ({e}): {VIDEO_FIX}") from e
+    headless_gl()
+    env = make_raw_env(env_id, render_mode="rgb_array")
+    if "rgb_array" not in env.metadata.get("render_modes", []):
+        env.close()
+        raise ConfigError(f"{env_id} renders no rgb_array frames, so --capture-video cannot record it: "
+                          "choose a task that renders (the MuJoCo and dm_control ones do)")  # fmt: skip
+    return gym.wrappers.RecordVideo(env, video_dir, episode_trigger, name_prefix=name_prefix)
+
+
+def make_env(env_id: str, gamma: float, video_dir: str | None = None, name_prefix: str = "rl-video",
+             episode_trigger=None):  # fmt: skip
+    """CleanRL's wrapper stack, with RescaleAction to [-1, 1] where CleanRL has ClipAction; with video_dir,
+    the raw env's episodes are recorded there (recorded()), as CleanRL records them.
 
     No ClipAction: in gymnasium 1.x it turns the action space into (-inf, inf), and the head already maps
     its sample into [-1, 1] (clip, tanh, bounded support, ...). The bounds are read from the raw env.
     """
 
     def thunk():
-        env = make_raw_env(env_id)
+        if video_dir is None:
+            env = make_raw_env(env_id)
+        else:
+            env = recorded(env_id, video_dir, name_prefix, episode_trigger)
         env = gym.wrappers.FlattenObservation(env)  # deal with dm_control's Dict observation space
         env = gym.wrappers.RecordEpisodeStatistics(env)
         # The paper: l = -1, u = 1 for all tasks (float32 bounds, so gymnasium does not warn of a cast).
@@ -340,11 +379,19 @@ class EnvPoolVectorEnv:
             self.pool.close()
 
 
-def make_envs(env_id: str, num_envs: int, gamma: float, backend: str = "gym"):
-    """The vector env of --env-backend."""
+def make_envs(env_id: str, num_envs: int, gamma: float, backend: str = "gym", video_dir: str | None = None):
+    """The vector env of --env-backend; with video_dir, env 0's episodes are recorded there (CleanRL's)."""
     if backend == "gym":
-        return SameStepVectorEnv([make_env(env_id, gamma) for _ in range(num_envs)])
+        return SameStepVectorEnv(
+            [make_env(env_id, gamma, video_dir if i == 0 else None) for i in range(num_envs)]
+        )
     if backend == "envpool":
+        if video_dir is not None:
+            raise ConfigError(
+                "--capture-video records gymnasium's env 0, and envpool's envs do not render: use "
+                "--env-backend gym, or train with --save-model and record afterwards with "
+                "`python evaluate.py RUN_DIR --capture-video` (gymnasium's env, for either backend)"
+            )
         return EnvPoolVectorEnv(env_id, num_envs, gamma)
     raise ConfigError(f"unknown --env-backend {backend!r}: choose gym or envpool")
 

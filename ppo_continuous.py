@@ -34,14 +34,13 @@ import time
 import typing
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.utils.tensorboard import SummaryWriter
 
-from envs import ConfigError, at_bound, find_wrapper, make_env, make_envs
+from envs import ConfigError, at_bound, make_env, make_envs
 from policies import make_head
 
 
@@ -61,6 +60,14 @@ class Args:
     """whether to save the agent's state_dict (and the observation statistics) in the run directory"""
     eval_episodes: int = 0
     """number of deterministic evaluation episodes (the head's deterministic action) after training"""
+    track: bool = False
+    """if toggled, the run is tracked with Weights & Biases (config, name, TensorBoard scalars)"""
+    wandb_project_name: str = "tgppo"
+    """the wandb's project name"""
+    wandb_entity: str = ""
+    """the entity (team) of wandb's project (default: your default entity)"""
+    capture_video: bool = False
+    """whether to capture videos of env 0's episodes (CleanRL's schedule) in the run directory's videos/"""
 
     # Algorithm specific arguments
     env: str = "HalfCheetah-v4"
@@ -253,6 +260,29 @@ def mean_or_none(values):
     return float(np.mean(values)) if len(values) else None
 
 
+def import_wandb():
+    """The wandb module, imported only for --track (an optional extra), or an error that names the fix."""
+    try:
+        import wandb
+    except ImportError as e:
+        raise ConfigError(f'--track needs wandb, which does not import ({e}): pip install -e ".[wandb]"') from e
+    return wandb
+
+
+def start_wandb(wandb, args: Args, run_dir: str) -> None:
+    """--track: a W&B run named as the run directory, with the Args as its config and the TensorBoard
+    scalars synced (also offline, WANDB_MODE=offline)."""
+    # CleanRL's sync_tensorboard=True, with the root of the event files named: left to guess it, wandb-core
+    # waits 10 s for more directories before it syncs anything.
+    wandb.tensorboard.patch(root_logdir=run_dir)
+    # No monitor_gym: wandb's patch of gymnasium 1.x's RecordVideo fails when the recorder closes
+    # (it reads attributes that RecordVideo no longer has); the videos are saved with the run instead.
+    wandb.init(project=args.wandb_project_name, entity=args.wandb_entity or None, config=vars(args),
+               name=os.path.basename(run_dir), save_code=True)  # fmt: skip
+    if args.capture_video:
+        wandb.save(os.path.join(run_dir, "videos", "*.mp4"), base_path=run_dir, policy="live")
+
+
 def run_dir_for(args: Args) -> str:
     """--logdir/--exp-name when a name is given (the sweep's contract), else a fresh CleanRL-style name."""
     if args.exp_name:
@@ -265,29 +295,6 @@ def run_dir_for(args: Args) -> str:
     while os.path.exists(run_dir):  # two runs started in the same second
         run_dir, suffix = os.path.join(args.logdir, f"{name}_{suffix}"), suffix + 1
     return run_dir
-
-
-def evaluate(args: Args, agent: Agent, obs_rms: gym.wrappers.utils.RunningMeanStd) -> tuple:
-    """Deterministic episodes (the head's deterministic action) with a training env's observation
-    statistics, frozen, in gymnasium's env (for either backend). Returns (returns, aBARs) of the episodes."""
-    env = make_env(args.env, args.gamma)()
-    norm = find_wrapper(env, gym.wrappers.NormalizeObservation)
-    norm.obs_rms = obs_rms
-    norm.update_running_mean = False
-    find_wrapper(env, gym.wrappers.NormalizeReward).update_running_mean = False
-    returns, abars = [], []
-    obs, _ = env.reset(seed=args.seed + 10_000)
-    with torch.inference_mode():
-        while len(returns) < args.eval_episodes:
-            out = agent.actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
-            action = agent.head.deterministic(out)[0].numpy()
-            obs, _, terminated, truncated, info = env.step(action)
-            if terminated or truncated:
-                returns.append(float(info["episode"]["r"]))
-                abars.append(float(info["episode"]["abar"]))
-                obs, _ = env.reset()
-    env.close()
-    return returns, abars
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -308,6 +315,7 @@ def train(args: Args) -> dict:
             f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)"
         )
     run_dir = run_dir_for(args)  # checked now, made once the env and the head are known to be good
+    wandb = import_wandb() if args.track else None  # before any env is made
 
     # TRY NOT TO MODIFY: seeding
     random.seed(args.seed)
@@ -319,7 +327,8 @@ def train(args: Args) -> dict:
     # Argument validation of torch.distributions costs several ops per call; the heads are tested with it on.
     torch.distributions.Distribution.set_default_validate_args(False)
 
-    envs = make_envs(args.env, args.num_envs, args.gamma, args.env_backend)
+    video_dir = os.path.join(run_dir, "videos") if args.capture_video else None
+    envs = make_envs(args.env, args.num_envs, args.gamma, args.env_backend, video_dir)
     obs_shape = envs.single_observation_space.shape
     act_dim = int(np.prod(envs.single_action_space.shape))
     try:
@@ -331,6 +340,9 @@ def train(args: Args) -> dict:
     optimizer = FlatAdam(agent, lr=args.learning_rate, eps=1e-5)
 
     os.makedirs(run_dir, exist_ok=True)
+    write_json_atomic(os.path.join(run_dir, "args.json"), vars(args))  # the settings evaluate.py reads
+    if wandb is not None:
+        start_wandb(wandb, args, run_dir)  # before the writer, whose event files it syncs
     writer = SummaryWriter(run_dir)
     hparams = {**vars(args), "batch_size": batch_size, "minibatch_size": minibatch_size,
                "num_iterations": num_iterations}  # fmt: skip
@@ -557,11 +569,16 @@ def train(args: Args) -> dict:
         if args.save_model:
             model_path = os.path.join(run_dir, "agent.cleanrl_model")
             torch.save(agent.state_dict(), model_path)
-            rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as evaluate() uses
+            rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as --eval-episodes uses
             np.savez(os.path.join(run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
             print(f"model saved to {model_path}")
         if args.eval_episodes > 0:
-            eval_returns, eval_abars = evaluate(args, agent, envs.obs_rms(0))
+            # evaluate.py's function, which `evaluate.py RUN_DIR` runs with the same seeds; imported here
+            # because evaluate.py imports this module.
+            from evaluate import EVAL_SEED_OFFSET, run_episodes
+
+            eval_returns, eval_abars = run_episodes(make_env(args.env, args.gamma)(), agent, envs.obs_rms(0),
+                                                    args.eval_episodes, args.seed + EVAL_SEED_OFFSET)  # fmt: skip
             for idx, episodic_return in enumerate(eval_returns):
                 writer.add_scalar("eval/episodic_return", episodic_return, idx)
             extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))
@@ -578,6 +595,9 @@ def train(args: Args) -> dict:
         updates_file.close()
         writer.close()
         envs.close()
+        if wandb is not None:
+            wandb.finish(exit_code=0 if status == "complete" else 1)
+            wandb.tensorboard.unpatch()  # so that a later run in this process can patch again
     return result
 
 

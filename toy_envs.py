@@ -17,6 +17,8 @@ Importing this module registers both ids with gymnasium. The observation is the 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium as gym
 import numpy as np
 
@@ -30,11 +32,13 @@ class ToyTargetEnv(gym.Env):
     The episode ends by time limit only (a truncation, registered through ``max_episode_steps``).
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
-    def __init__(self, target: float = 0.3, dim: int = 1):
+    def __init__(self, target: float = 0.3, dim: int = 1, render_mode: str | None = None):
         if not -1.0 <= target <= 1.0:
             raise ValueError(f"target must lie in the action bounds [-1, 1], got {target}")
+        # Accepted, though nothing renders, so that --capture-video gets envs.py's message, not a TypeError.
+        self.render_mode = render_mode
         self.target = float(target)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (dim,), np.float32)
         self.observation_space = gym.spaces.Box(0.0, 1.0, (2,), np.float32)
