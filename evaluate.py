@@ -57,7 +57,8 @@ def run_episodes(env: gym.Env, agent, obs_rms, episodes: int, seed: int, stochas
                 if terminated or truncated:
                     returns.append(float(info["episode"]["r"]))
                     abars.append(float(info["episode"]["abar"]))
-                    obs, _ = env.reset()
+                    if len(returns) < episodes:  # no reset after the last: it would start a video
+                        obs, _ = env.reset()
     finally:
         env.close()
     return returns, abars
