@@ -276,11 +276,18 @@ def start_wandb(wandb, args: Args, run_dir: str) -> None:
     # waits 10 s for more directories before it syncs anything.
     wandb.tensorboard.patch(root_logdir=run_dir)
     # No monitor_gym: wandb's patch of gymnasium 1.x's RecordVideo fails when the recorder closes
-    # (it reads attributes that RecordVideo no longer has); the videos are saved with the run instead.
+    # (it reads attributes that RecordVideo no longer has); finish_wandb saves the videos instead.
     wandb.init(project=args.wandb_project_name, entity=args.wandb_entity or None, config=vars(args),
                name=os.path.basename(run_dir), save_code=True)  # fmt: skip
+
+
+def finish_wandb(wandb, args: Args, run_dir: str, status: str) -> None:
+    """End the W&B run, with the videos as files of the run; called once the envs are closed, which
+    writes the last video."""
     if args.capture_video:
-        wandb.save(os.path.join(run_dir, "videos", "*.mp4"), base_path=run_dir, policy="live")
+        wandb.save(os.path.join(run_dir, "videos", "*.mp4"), base_path=run_dir, policy="now")
+    wandb.finish(exit_code=0 if status == "complete" else 1)
+    wandb.tensorboard.unpatch()  # so that a later run in this process can patch again
 
 
 def run_dir_for(args: Args) -> str:
@@ -596,8 +603,7 @@ def train(args: Args) -> dict:
         writer.close()
         envs.close()
         if wandb is not None:
-            wandb.finish(exit_code=0 if status == "complete" else 1)
-            wandb.tensorboard.unpatch()  # so that a later run in this process can patch again
+            finish_wandb(wandb, args, run_dir, status)
     return result
 
 

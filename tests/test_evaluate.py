@@ -14,8 +14,9 @@ import evaluate
 import ppo_continuous as pc
 
 # The toy config of test_train.py; settings other than the defaults, so that reading them back is checked.
-SETTINGS = dict(env="ToyTarget-v0", policy="sa-tgaussian", seed=3, sigma_init=0.3, k=3.0, d_min=0.1,
-                total_timesteps=4096, num_steps=256, num_minibatches=4, learning_rate=1e-3)  # fmt: skip
+SETTINGS = {"env": "ToyTarget-v0", "policy": "sa-tgaussian", "seed": 3, "sigma_init": 0.3, "k": 3.0,
+            "d_min": 0.1, "total_timesteps": 4096, "num_steps": 256, "num_minibatches": 4,
+            "learning_rate": 1e-3}  # fmt: skip
 EPISODES = 4
 
 
