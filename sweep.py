@@ -386,9 +386,39 @@ class RayBackend:
         self.ray.shutdown()  # stops the instance it started; only disconnects from a cluster
 
 
-def run_all(specs: list[RunSpec], backend, workers: int, log=print) -> list[Result]:
+def hms(seconds: float) -> str:
+    seconds = round(seconds)
+    return f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def eta_seconds(finished: list[Result], left: list[RunSpec], workers: int) -> float | None:
+    """Time until the runs `left` (not yet finished, those in flight included) are done: their steps over
+    the sweep's throughput, the steps/s of one run (the done runs' steps over their seconds) times the
+    workers that still have a run (no more than the runs left). None until a run of this sweep is done.
+    Runs in flight count whole, so the estimate errs long by up to one run's time over the workers."""
+    done = [r for r in finished if r.status == "done" and r.seconds > 0]
+    if not done:
+        return None
+    if not left:
+        return 0.0
+    steps_per_second = sum(r.spec.total_timesteps for r in done) / sum(r.seconds for r in done)
+    return sum(s.total_timesteps for s in left) / (steps_per_second * min(workers, len(left)))
+
+
+def progress_line(r: Result, finished: list[Result], total: int, left: list[RunSpec], workers: int,
+                  elapsed: float) -> str:  # fmt: skip
+    """`[n/N] status: run_id (Xs) | elapsed HH:MM:SS | ETA ~HH:MM:SS` after result r, the last of
+    `finished` (this sweep's results so far, skipped runs included)."""
+    eta = eta_seconds(finished, left, workers)
+    detail = f" {r.detail}" if r.detail else ""
+    return (f"[{len(finished)}/{total}] {r.status}: {r.spec.run_id} ({r.seconds:.0f}s){detail} "
+            f"| elapsed {hms(elapsed)} | ETA {'n/a' if eta is None else '~' + hms(eta)}")  # fmt: skip
+
+
+def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic) -> list[Result]:
     """The specs not yet complete, on `workers` threads that each hand one run at a time to
     the backend; a KeyboardInterrupt stops them all."""
+    start = clock()
     results: list[Result] = []
     todo = []
     for spec in specs:
@@ -400,6 +430,7 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print) -> list[Resu
     pool = cf.ThreadPoolExecutor(max_workers=workers)
     futures = {pool.submit(backend.run, s): s for s in todo}
     pending = set(futures)
+    left = dict.fromkeys(todo)  # the runs not yet finished, in order
     try:
         while pending:
             # A timeout keeps the main thread able to take KeyboardInterrupt.
@@ -407,10 +438,8 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print) -> list[Resu
             for fut in finished:
                 r = fut.result()
                 results.append(r)
-                line = (
-                    f"[{len(results)}/{len(specs)}] {r.status}: {r.spec.run_id} ({r.seconds:.0f}s) {r.detail}"
-                )
-                log(line.rstrip())
+                left.pop(r.spec, None)
+                log(progress_line(r, results, len(specs), list(left), workers, clock() - start))
     except KeyboardInterrupt:
         log("\ninterrupted: stopping running trainers ...")
         # A second Ctrl-C skips the grace time instead of orphaning the runs.

@@ -1,0 +1,60 @@
+"""The sweep's progress line: runs done / total, elapsed time, and the time left from the done runs' steps/s."""
+
+import json
+from pathlib import Path
+
+import sweep
+
+
+def spec(seed: int, steps: int = 1000) -> sweep.RunSpec:
+    return sweep.RunSpec("ToyTarget-v0", "gaussian", seed, 0.5, 2.0, 0.01, steps)
+
+
+def result(seed: int, status: str, seconds: float, steps: int = 1000) -> sweep.Result:
+    return sweep.Result(spec(seed, steps), status, Path("log"), seconds)
+
+
+def test_eta_is_the_steps_left_over_the_done_runs_throughput_times_the_busy_workers():
+    # Two done runs of 1000 steps in 10 s each: 100 steps/s a worker. A failed or skipped run says nothing.
+    finished = [result(1, "done", 10), result(2, "done", 10), result(3, "failed", 1), result(4, "skipped", 0)]
+    left = [spec(s) for s in range(5, 10)]
+    assert sweep.eta_seconds(finished, left, workers=2) == 5000 / 200
+    assert sweep.eta_seconds(finished, left[:1], workers=2) == 1000 / 100  # one run left keeps one worker busy
+    assert sweep.eta_seconds(finished, [spec(5, 4000)], workers=1) == 40  # runs of other lengths by their steps
+    # Throughput is total steps over total seconds, not a mean of rates.
+    assert sweep.eta_seconds([result(1, "done", 10), result(2, "done", 30, 3000)], left, 1) == 5000 / 100
+    assert sweep.eta_seconds(finished[2:], left, workers=2) is None  # no run done yet
+    assert sweep.eta_seconds(finished, [], workers=2) == 0.0
+
+
+def test_hms():
+    assert [sweep.hms(s) for s in (0, 59.6, 3725.4, 360000)] == ["00:00:00", "00:01:00", "01:02:05", "100:00:00"]
+
+
+class FakeBackend:
+    """Returns each run's result at once: (status, seconds) by seed."""
+
+    def __init__(self, logdir, outcomes):
+        self.logdir, self.outcomes = logdir, outcomes
+
+    def run(self, s):
+        status, seconds = self.outcomes[s.seed]
+        return sweep.Result(s, status, sweep.log_path(self.logdir, s), seconds,
+                            "exit code 1" if status == "failed" else "")  # fmt: skip
+
+
+def test_run_all_prints_elapsed_time_and_eta_on_a_fake_clock(tmp_path):
+    (tmp_path / spec(1).run_id).mkdir()  # seed 1 is complete already: skipped
+    (tmp_path / spec(1).run_id / "summary.json").write_text(json.dumps({"status": "complete",
+                                                                          "total_timesteps": 1000}))
+    backend = FakeBackend(tmp_path, {2: ("failed", 2), 3: ("done", 10), 4: ("done", 30)})
+    clock = iter([100.0, 102.0, 112.0, 142.0]).__next__  # the start, then one reading per finished run
+    lines = []
+    results = sweep.run_all([spec(s) for s in (1, 2, 3, 4)], backend, 1, log=lines.append, clock=clock)
+    assert [r.status for r in results] == ["skipped", "failed", "done", "done"]
+    assert lines == [
+        "4 runs: 1 already complete, 3 to run with 1 workers",
+        f"[2/4] failed: {spec(2).run_id} (2s) exit code 1 | elapsed 00:00:02 | ETA n/a",
+        f"[3/4] done: {spec(3).run_id} (10s) | elapsed 00:00:12 | ETA ~00:00:10",  # 1000 steps left at 100/s
+        f"[4/4] done: {spec(4).run_id} (30s) | elapsed 00:00:42 | ETA ~00:00:00",
+    ]
