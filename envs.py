@@ -91,8 +91,9 @@ class OneSampleRunningMeanStd(gym.wrappers.utils.RunningMeanStd):
         self.mean, self.var, self.count = one_sample_update(self.mean, self.var, self.count, x[0])
 
 
-def make_raw_env(env_id: str, render_mode: str | None = None) -> gym.Env:
-    """gym.make with errors that name the fix, and the action-space checks this trainer needs."""
+def make_raw_env(env_id: str, **kwargs) -> gym.Env:
+    """gym.make (kwargs: its own, e.g. render_mode) with errors that name the fix, and the action-space
+    checks this trainer needs."""
     prefix = next((p for p in ENV_PROVIDERS if env_id.startswith(p)), None)
     if prefix:  # importing the provider registers its envs (CleanRL does this for dm_control)
         modules, fix = ENV_PROVIDERS[prefix]
@@ -103,7 +104,7 @@ def make_raw_env(env_id: str, render_mode: str | None = None) -> gym.Env:
                 f"environment {env_id!r} needs a package that is not installed ({e}): {fix}"
             ) from e
     try:
-        env = gym.make(env_id, render_mode=render_mode)
+        env = gym.make(env_id, **kwargs)
     except gym.error.UnregisteredEnv as e:
         raise ConfigError(
             f"unknown environment {env_id!r}: {e} (gymnasium.pprint_registry() lists the known ids)"
