@@ -76,8 +76,10 @@ def load_settings(run_dir: str):
     """The run's Args: args.json, which the trainer writes when the run starts; for older runs the
     settings in summary.json (env, policy, seed, sigma_init, k, d_min, ...), the rest at their defaults."""
     if not os.path.isdir(run_dir):
-        raise ConfigError(f"{run_dir} is not a directory: give a run directory, --logdir/<run> (e.g. runs/...)")
-    settings = _read_json(os.path.join(run_dir, "args.json")) or _read_json(os.path.join(run_dir, "summary.json"))
+        raise ConfigError(f"{run_dir} is not a directory: give a run directory, --logdir/<run>")
+    settings = _read_json(os.path.join(run_dir, "args.json")) or _read_json(
+        os.path.join(run_dir, "summary.json")
+    )
     if settings is None:
         raise ConfigError(f"{run_dir} has neither args.json nor summary.json: it is not a run directory of "
                           "ppo_continuous.py (those are --logdir/<run>)")  # fmt: skip
@@ -136,14 +138,14 @@ def evaluate_run(run_dir: str, episodes: int = 10, stochastic: bool = False, cap
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", metavar="RUN_DIR", help="a run directory, --logdir/<run>, saved with --save-model")
-    parser.add_argument("--episodes", type=int, default=10, help="number of episodes (default: 10)")
-    parser.add_argument("--stochastic", action="store_true",
-                        help="sample actions from the head, as in training (default: its deterministic action)")
-    parser.add_argument("--capture-video", action="store_true",
-                        help="record every episode to RUN_DIR/videos/eval-episode-*.mp4")
-    parser.add_argument("--seed", type=int, help="seed of the first episode (default: the run's seed + 10000, "
-                        "the trainer's --eval-episodes)")  # fmt: skip
+    add = parser.add_argument
+    add("run_dir", metavar="RUN_DIR", help="a run directory, --logdir/<run>, saved with --save-model")
+    add("--episodes", type=int, default=10, help="number of episodes (default: 10)")
+    add("--stochastic", action="store_true",
+        help="sample actions from the head, as in training (default: its deterministic action)")
+    add("--capture-video", action="store_true", help="record each episode: RUN_DIR/videos/eval-episode-N.mp4")
+    add("--seed", type=int,
+        help="seed of the first episode (default: the run's seed + 10000, the trainer's --eval-episodes)")
     opts = parser.parse_args(argv)
     try:
         r = evaluate_run(opts.run_dir, opts.episodes, opts.stochastic, opts.capture_video, opts.seed)
@@ -151,8 +153,10 @@ def main(argv=None) -> None:
         sys.exit(f"error: {e}")
     kind = "deterministic" if r["deterministic"] else "stochastic"
     print(f"{r['env']} {r['policy']} (seed {r['run_seed']}): return {r['eval_return']:.2f} +- "
-          f"{r['eval_return_std']:.2f} over {r['episodes']} {kind} episodes, aBAR {r['eval_abar']:.3f}")  # fmt: skip
-    print(f"wrote {os.path.join(opts.run_dir, EVAL_FILE)}" + (f", videos in {r['videos']}" if r["videos"] else ""))
+          f"{r['eval_return_std']:.2f} over {r['episodes']} {kind} episodes, "
+          f"aBAR {r['eval_abar']:.3f}")  # fmt: skip
+    videos = f", videos in {r['videos']}" if r["videos"] else ""
+    print(f"wrote {os.path.join(opts.run_dir, EVAL_FILE)}{videos}")
 
 
 if __name__ == "__main__":

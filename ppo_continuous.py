@@ -61,13 +61,13 @@ class Args:
     eval_episodes: int = 0
     """number of deterministic evaluation episodes (the head's deterministic action) after training"""
     track: bool = False
-    """if toggled, the run is tracked with Weights & Biases (config, name, TensorBoard scalars)"""
+    """log the run to Weights & Biases: its flags, name and TensorBoard scalars (also WANDB_MODE=offline)"""
     wandb_project_name: str = "tgppo"
-    """the wandb's project name"""
+    """the W&B project that --track logs to"""
     wandb_entity: str = ""
-    """the entity (team) of wandb's project (default: your default entity)"""
+    """the W&B entity (user or team) of that project; empty: your default entity"""
     capture_video: bool = False
-    """whether to capture videos of env 0's episodes (CleanRL's schedule) in the run directory's videos/"""
+    """record env 0's episodes 0, 1, 8, 27, ..., 1000, 2000, ... as mp4s in the run directory's videos/"""
 
     # Algorithm specific arguments
     env: str = "HalfCheetah-v4"
@@ -265,7 +265,8 @@ def import_wandb():
     try:
         import wandb
     except ImportError as e:
-        raise ConfigError(f'--track needs wandb, which does not import ({e}): pip install -e ".[wandb]"') from e
+        fix = 'pip install -e ".[wandb]"'
+        raise ConfigError(f"--track needs wandb, which does not import ({e}): {fix}") from e
     return wandb
 
 
@@ -584,8 +585,10 @@ def train(args: Args) -> dict:
             # because evaluate.py imports this module.
             from evaluate import EVAL_SEED_OFFSET, run_episodes
 
-            eval_returns, eval_abars = run_episodes(make_env(args.env, args.gamma)(), agent, envs.obs_rms(0),
-                                                    args.eval_episodes, args.seed + EVAL_SEED_OFFSET)  # fmt: skip
+            eval_returns, eval_abars = run_episodes(
+                make_env(args.env, args.gamma)(), agent, envs.obs_rms(0), args.eval_episodes,
+                args.seed + EVAL_SEED_OFFSET,
+            )
             for idx, episodic_return in enumerate(eval_returns):
                 writer.add_scalar("eval/episodic_return", episodic_return, idx)
             extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))

@@ -54,7 +54,8 @@ def test_evaluate_py_gives_the_trainers_eval_return(saved, tmp_path, capsys):
     assert len(result["returns"]) == EPISODES and result["deterministic"] and result["seed"] == 3 + 10_000
     assert result["eval_return_std"] == pytest.approx(np.std(result["returns"]))
     out = capsys.readouterr().out
-    assert f"return {summary['eval_return']:.2f} +- {result['eval_return_std']:.2f} over 4 deterministic" in out
+    std = result["eval_return_std"]
+    assert f"return {summary['eval_return']:.2f} +- {std:.2f} over 4 deterministic" in out
     assert f"aBAR {summary['eval_abar']:.3f}" in out
     # A run from before args.json: its settings come from summary.json.
     os.remove(os.path.join(run_dir, "args.json"))

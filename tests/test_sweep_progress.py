@@ -1,4 +1,4 @@
-"""The sweep's progress line: runs done / total, elapsed time, and the time left from the done runs' steps/s."""
+"""The sweep's progress line: runs done / total, elapsed time, the time left from the done runs' steps/s."""
 
 import json
 from pathlib import Path
@@ -19,8 +19,8 @@ def test_eta_is_the_steps_left_over_the_done_runs_throughput_times_the_busy_work
     finished = [result(1, "done", 10), result(2, "done", 10), result(3, "failed", 1), result(4, "skipped", 0)]
     left = [spec(s) for s in range(5, 10)]
     assert sweep.eta_seconds(finished, left, workers=2) == 5000 / 200
-    assert sweep.eta_seconds(finished, left[:1], workers=2) == 1000 / 100  # one run left keeps one worker busy
-    assert sweep.eta_seconds(finished, [spec(5, 4000)], workers=1) == 40  # runs of other lengths by their steps
+    assert sweep.eta_seconds(finished, left[:1], workers=2) == 1000 / 100  # one run left: one worker busy
+    assert sweep.eta_seconds(finished, [spec(5, 4000)], workers=1) == 40  # a longer run, by its steps
     # Throughput is total steps over total seconds, not a mean of rates.
     assert sweep.eta_seconds([result(1, "done", 10), result(2, "done", 30, 3000)], left, 1) == 5000 / 100
     assert sweep.eta_seconds(finished[2:], left, workers=2) is None  # no run done yet
@@ -28,7 +28,8 @@ def test_eta_is_the_steps_left_over_the_done_runs_throughput_times_the_busy_work
 
 
 def test_hms():
-    assert [sweep.hms(s) for s in (0, 59.6, 3725.4, 360000)] == ["00:00:00", "00:01:00", "01:02:05", "100:00:00"]
+    hms = [sweep.hms(s) for s in (0, 59.6, 3725.4, 360000)]
+    assert hms == ["00:00:00", "00:01:00", "01:02:05", "100:00:00"]
 
 
 class FakeBackend:

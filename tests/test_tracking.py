@@ -73,7 +73,8 @@ def test_track_syncs_the_config_the_name_the_tensorboard_scalars_and_the_videos_
     assert [h["global_step"] for h in history if "losses/value_loss" in h] == [1024, 2048]
     # The videos are files of the W&B run.
     saved = sorted(p.name for p in offline.parent.glob("files/videos/*.mp4"))
-    assert saved == sorted(p.name for p in (run_dir / "videos").iterdir()) and "rl-video-episode-0.mp4" in saved
+    assert "rl-video-episode-0.mp4" in saved
+    assert saved == sorted(p.name for p in (run_dir / "videos").iterdir())
 
 
 def test_track_without_wandb_names_the_extra(tmp_path, monkeypatch):
@@ -123,7 +124,7 @@ def test_capture_video_records_env_0_on_cleanrls_schedule(tmp_path, no_mujoco_gl
 def test_capture_video_errors_name_the_fix(tmp_path, monkeypatch):
     with pytest.raises(pc.ConfigError, match="ToyTarget-v0 renders no rgb_array frames"):
         train_quietly(env="ToyTarget-v0", capture_video=True, logdir=str(tmp_path), **TOY)
-    with pytest.raises(pc.ConfigError, match="use --env-backend gym, or .*evaluate.py RUN_DIR --capture-video"):
+    with pytest.raises(pc.ConfigError, match="--env-backend gym, or .*evaluate.py RUN_DIR --capture-video"):
         envlib.make_envs("HalfCheetah-v4", 2, 0.99, "envpool", video_dir=str(tmp_path))
     monkeypatch.setitem(sys.modules, "moviepy", None)
     with pytest.raises(pc.ConfigError, match=r'--capture-video needs moviepy.*pip install -e "\.\[video\]"'):
