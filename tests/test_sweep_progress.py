@@ -1,6 +1,7 @@
 """The sweep's progress line: runs done / total, elapsed time, the time left from the done runs' steps/s."""
 
 import json
+import threading
 from pathlib import Path
 
 import sweep
@@ -33,12 +34,15 @@ def test_hms():
 
 
 class FakeBackend:
-    """Returns each run's result at once: (status, seconds) by seed."""
+    """Returns each run's result, (status, seconds) by seed, once the line of the one before is logged:
+    run_all would otherwise see several finish in one wait and log them in any order."""
 
     def __init__(self, logdir, outcomes):
         self.logdir, self.outcomes = logdir, outcomes
+        self.turn = threading.Semaphore(1)
 
     def run(self, s):
+        self.turn.acquire()
         status, seconds = self.outcomes[s.seed]
         return sweep.Result(s, status, sweep.log_path(self.logdir, s), seconds,
                             "exit code 1" if status == "failed" else "")  # fmt: skip
@@ -51,7 +55,13 @@ def test_run_all_prints_elapsed_time_and_eta_on_a_fake_clock(tmp_path):
     backend = FakeBackend(tmp_path, {2: ("failed", 2), 3: ("done", 10), 4: ("done", 30)})
     clock = iter([100.0, 102.0, 112.0, 142.0]).__next__  # the start, then one reading per finished run
     lines = []
-    results = sweep.run_all([spec(s) for s in (1, 2, 3, 4)], backend, 1, log=lines.append, clock=clock)
+
+    def log(line):
+        lines.append(line)
+        if line.startswith("["):
+            backend.turn.release()
+
+    results = sweep.run_all([spec(s) for s in (1, 2, 3, 4)], backend, 1, log=log, clock=clock)
     assert [r.status for r in results] == ["skipped", "failed", "done", "done"]
     assert lines == [
         "4 runs: 1 already complete, 3 to run with 1 workers",
