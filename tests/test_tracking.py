@@ -92,13 +92,21 @@ def no_mujoco_gl(monkeypatch):
     monkeypatch.delenv("MUJOCO_GL")
 
 
-def test_headless_gl_is_egl_where_libegl_loads_else_osmesa(no_mujoco_gl, monkeypatch):
-    assert envlib.headless_gl() == os.environ["MUJOCO_GL"] == "egl"  # this machine has Mesa's libEGL
+def test_headless_gl_is_egl_where_libegl_is_installed_else_osmesa(no_mujoco_gl, monkeypatch):
+    def installed(*libraries):
+        find = lambda name: name if name in libraries else None  # noqa: E731
+        monkeypatch.setattr(envlib.ctypes.util, "find_library", find)
+
+    installed("EGL", "OSMesa")
+    assert envlib.headless_gl() == os.environ["MUJOCO_GL"] == "egl"
     monkeypatch.setenv("MUJOCO_GL", "glfw")
     assert envlib.headless_gl() == "glfw"  # the user's choice stands
     monkeypatch.delenv("MUJOCO_GL")
-    monkeypatch.setattr(envlib.ctypes.util, "find_library", lambda name: "lib" if name == "OSMesa" else None)
-    assert envlib.headless_gl() == "osmesa"
+    installed("OSMesa")
+    assert envlib.headless_gl() == os.environ["MUJOCO_GL"] == "osmesa"
+    monkeypatch.delenv("MUJOCO_GL")
+    installed()
+    assert envlib.headless_gl() is None and "MUJOCO_GL" not in os.environ  # gymnasium's own search then
 
 
 def test_capture_video_records_env_0_on_cleanrls_schedule(tmp_path, no_mujoco_gl):
