@@ -94,8 +94,7 @@ def no_mujoco_gl(monkeypatch):
 
 def test_headless_gl_is_egl_where_libegl_is_installed_else_osmesa(no_mujoco_gl, monkeypatch):
     def installed(*libraries):
-        find = lambda name: name if name in libraries else None
-        monkeypatch.setattr(envlib.ctypes.util, "find_library", find)
+        monkeypatch.setattr(envlib.ctypes.util, "find_library", {name: name for name in libraries}.get)
 
     installed("EGL", "OSMesa")
     assert envlib.headless_gl() == os.environ["MUJOCO_GL"] == "egl"
