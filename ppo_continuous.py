@@ -273,8 +273,8 @@ def import_wandb():
 def start_wandb(wandb, args: Args, run_dir: str) -> None:
     """--track: a W&B run named as the run directory, with the Args as its config and the TensorBoard
     scalars synced (also offline, WANDB_MODE=offline)."""
-    # CleanRL's sync_tensorboard=True, with the root of the event files named: left to guess it, wandb-core
-    # waits 10 s for more directories before it syncs anything.
+    # CleanRL's sync_tensorboard=True, with the root of the event files named: left to find it, wandb-core
+    # gave up only after a 10 s timeout here, at the end of every run.
     wandb.tensorboard.patch(root_logdir=run_dir)
     # No monitor_gym: wandb's patch of gymnasium 1.x's RecordVideo fails when the recorder closes
     # (it reads attributes that RecordVideo no longer has); finish_wandb saves the videos instead.
