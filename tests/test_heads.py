@@ -48,10 +48,12 @@ def test_log_prob_matches_scipy(name):
         ref = st.beta.logpdf(scipy.special.expit(x), conc[:, :ACT], conc[:, ACT:])
     elif name == "logit":
         ref = st.norm.logpdf(x, mu, sigma) - np.log1p(-np.tanh(x) ** 2)
-    else:
+    elif name in ("tgaussian", "sa-tgaussian"):
         loc = np.tanh(mu)
         sc = sigma * (discount(torch.tensor(loc)).numpy() if name == "sa-tgaussian" else 1.0)
         ref = st.truncnorm.logpdf(x, (-1 - loc) / sc, (1 - loc) / sc, loc=loc, scale=sc)
+    else:
+        pytest.skip(f"no scipy reference for the head {name!r}")
     assert np.allclose(lp, ref.sum(-1), rtol=1e-9, atol=1e-9)
 
 
@@ -128,17 +130,27 @@ def test_entropy_matches_monte_carlo(name):
     assert torch.all((-lp.mean(0) - head.entropy(out)).abs() < 4 * se + 1e-6)
 
 
-def test_deterministic_actions():
-    out = torch.tensor([[0.3, -2.0, 5.0]], dtype=torch.float64)
-    assert torch.allclose(head64("gaussian").deterministic(out), out.clamp(-1, 1))
-    assert torch.allclose(head64("capg").deterministic(out), out.clamp(-1, 1))
-    assert torch.allclose(head64("logit").deterministic(out), out.tanh())
-    assert torch.allclose(head64("tgaussian").deterministic(out), out.tanh())
-    assert torch.allclose(head64("sa-tgaussian").deterministic(out), out.tanh())
-    assert torch.equal(head64("gbounds").deterministic(out), torch.tensor([[1.0, -1.0, 1.0]], dtype=torch.float64))
-    beta = head64("beta")
-    assert torch.allclose(beta.deterministic(torch.zeros(1, 2 * ACT, dtype=torch.float64)),
-                          torch.zeros(1, ACT, dtype=torch.float64))
+# The deterministic action (evaluation's) of the heads with a known one: the clipped mode, the
+# median tanh(mu), the bound on the mode's side, and Beta's mean (0 at zero output).
+DETERMINISTIC = {
+    "gaussian": lambda out: out.clamp(-1, 1), "capg": lambda out: out.clamp(-1, 1), "logit": torch.tanh,
+    "tgaussian": torch.tanh, "sa-tgaussian": torch.tanh, "gbounds": lambda out: torch.where(out >= 0, 1.0, -1.0),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_deterministic_actions(name):
+    head = head64(name)
+    base = torch.tensor([[0.3, -2.0, 5.0], [0.0, 30.0, -0.7]], dtype=torch.float64)
+    out = outputs(head, base)
+    det = head.deterministic(out)
+    assert det.shape == (2, ACT) and ((det >= -1) & (det <= 1)).all()
+    assert torch.equal(det, head.deterministic(out))  # no noise in it
+    if name in DETERMINISTIC:
+        assert torch.allclose(det, DETERMINISTIC[name](base).to(det.dtype))
+    if name == "beta":
+        zero = torch.zeros(1, 2 * ACT, dtype=torch.float64)
+        assert torch.allclose(head.deterministic(zero), torch.zeros(1, ACT, dtype=torch.float64))
 
 
 def test_gbounds_actions_are_all_at_the_bounds():
@@ -286,7 +298,9 @@ def _ks_reference(name, head, out):
         if name == "sa-tgaussian":
             sigma = sigma * discount(torch.tensor(mu)).numpy()
         return [st.truncnorm((-1 - mu[i]) / sigma[i], (1 - mu[i]) / sigma[i], mu[i], sigma[i]) for i in range(ACT)]
-    return [st.norm(o[i], sigma[i]) for i in range(ACT)]
+    if name in ("gaussian", "capg", "logit", "gbounds"):  # the stored sample is the unclipped Gaussian's
+        return [st.norm(o[i], sigma[i]) for i in range(ACT)]
+    pytest.skip(f"no scipy reference for the head {name!r}")
 
 
 @pytest.mark.parametrize("name", list(HEADS))

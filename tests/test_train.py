@@ -85,7 +85,7 @@ def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
         # a standard error of ~0.4; every head gains 3.5 or more in these 4096 steps (gbounds on the
         # interior target, whose best is -22.4, gains ~8).
         assert s["final_return"] > first + 2.0, (env, first, s["final_return"])
-        if env == "ToyTargetBound-v0":
+        if env == "ToyTargetBound-v0" and policy in BOUND_TASK_ABAR:
             low, high = BOUND_TASK_ABAR[policy]
             assert low <= s["final_abar"] <= high, s["final_abar"]
         updates = read_csv(s["run_dir"], "updates.csv")
