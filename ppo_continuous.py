@@ -26,10 +26,13 @@ import argparse
 import ast
 import csv
 import inspect
+import itertools
 import json
 import os
 import random
+import signal
 import sys
+import threading
 import time
 import typing
 from dataclasses import dataclass
@@ -37,12 +40,13 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
+from torch import nn
 from torch.utils.tensorboard import SummaryWriter
 
 from envs import ConfigError, at_bound, find_wrapper, make_env, make_envs
 from policies import make_head
+from variants import lock_run_dir
 
 
 @dataclass
@@ -114,7 +118,7 @@ def _field_docs(cls) -> dict:
     body = ast.parse(inspect.getsource(cls)).body[0].body
     return {
         a.target.id: b.value.value
-        for a, b in zip(body, body[1:])
+        for a, b in itertools.pairwise(body)
         if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
     }
 
@@ -141,10 +145,43 @@ def parse_args(argv=None) -> Args:
     return Args(**vars(parser.parse_args(argv)))
 
 
+def check_args(args: Args) -> None:
+    """Values that would crash later (a ZeroDivisionError, a torch error after a whole rollout) or
+    train on silently (a negative learning rate, k = inf) stop here, each naming its flag."""
+
+    def flag(name):
+        return "--" + name.replace("_", "-")
+
+    at_least_1 = ["num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"]
+    for name in [*at_least_1, "torch_threads"]:
+        if getattr(args, name) < 1:
+            raise ConfigError(f"{flag(name)} must be at least 1 (got {getattr(args, name)})")
+    if not 0 <= args.seed < 2**32 - 10_000:  # numpy's seeds; evaluation seeds its env at seed + 10000
+        raise ConfigError(f"--seed must be in [0, 2**32 - 10000) (got {args.seed})")
+    if args.eval_episodes < 0:
+        raise ConfigError(f"--eval-episodes must be >= 0 (got {args.eval_episodes})")
+    for name in ["gamma", "gae_lambda"]:
+        if not 0 <= getattr(args, name) <= 1:
+            raise ConfigError(f"{flag(name)} must be in [0, 1] (got {getattr(args, name)})")
+    positive = ["learning_rate", "sigma_init", "k", "d_min", "max_grad_norm", "clip_coef"]
+    for name in positive + ([] if args.target_kl is None else ["target_kl"]):
+        if not 0 < getattr(args, name) < np.inf:
+            raise ConfigError(f"{flag(name)} must be a finite number > 0 (got {getattr(args, name)})")
+    for name in ["ent_coef", "vf_coef"]:
+        if not 0 <= getattr(args, name) < np.inf:
+            raise ConfigError(f"{flag(name)} must be a finite number >= 0 (got {getattr(args, name)})")
+    name = args.exp_name
+    if name and (os.path.basename(name) != name or name in (".", "..")):
+        raise ConfigError(f"--exp-name must be one directory name inside --logdir, no '/' (got {name!r})")
+
+
 # ----------------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------------
-def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+SQRT2 = np.sqrt(2)  # CleanRL's hidden-layer gain
+
+
+def layer_init(layer, std=SQRT2, bias_const=0.0):
     torch.nn.init.orthogonal_(layer.weight, std)
     torch.nn.init.constant_(layer.bias, bias_const)
     return layer
@@ -241,11 +278,25 @@ UPDATE_FIELDS = [
 ]  # fmt: skip
 
 
+def finite_or_none(value):
+    """JSON has no NaN or Infinity (strict parsers reject Python's): non-finite floats become null."""
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return None if isinstance(value, float) and not np.isfinite(value) else value
+
+
+# The update's values that a diverging run turns non-finite (explained variance is NaN when the returns
+# are constant, and SPS a rate: neither says anything about divergence).
+DIVERGENCE_FIELDS = [f for f in UPDATE_FIELDS if f not in ("global_step", "SPS", "losses/explained_variance")]
+
+
 def write_json_atomic(path: str, data: dict) -> None:
-    """Write then rename, so a reader (a sweep, a plot) never sees a half-written file."""
+    """Write then rename, so a reader (a sweep, a plot) never sees a half-written file; strict JSON."""
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
+        json.dump(finite_or_none(data), f, indent=2, allow_nan=False)
     os.replace(tmp, path)
 
 
@@ -257,7 +308,8 @@ def run_dir_for(args: Args) -> str:
     """--logdir/--exp-name when a name is given (the sweep's contract), else a fresh CleanRL-style name."""
     if args.exp_name:
         run_dir = os.path.join(args.logdir, args.exp_name)
-        if os.path.exists(os.path.join(run_dir, "summary.json")):
+        # Any file counts: a run killed before its summary still left CSVs and an event file.
+        if os.path.isdir(run_dir) and os.listdir(run_dir):
             raise ConfigError(f"{run_dir} already holds a run: remove it or choose another --exp-name")
         return run_dir
     name = f"{args.env.replace('/', '-')}__{args.policy}__{args.seed}__{int(time.time())}"
@@ -290,11 +342,82 @@ def evaluate(args: Args, agent: Agent, obs_rms: gym.wrappers.utils.RunningMeanSt
     return returns, abars
 
 
+def make_run_dir(run_dir: str) -> int:
+    """Make the run directory and lock it for this process (variants.lock_run_dir); returns the lock's fd."""
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        return lock_run_dir(run_dir)
+    except BlockingIOError:
+        raise ConfigError(f"another trainer is writing {run_dir}: wait for it or choose another --exp-name")
+    except OSError as e:  # --logdir is a file, read-only, full, ...
+        raise ConfigError(f"cannot write the run directory {run_dir} ({e.strerror}): choose another --logdir")
+
+
+class Diverged(Exception):
+    """A non-finite value in the update's quantities; `where` goes to summary.json."""
+
+    def __init__(self, quantity: str, update: int, global_step: int, args: Args):
+        self.where = {"quantity": quantity, "update": update, "global_step": global_step}
+        super().__init__(
+            f"training diverged at update {update} (step {global_step}): non-finite {quantity}. The usual "
+            f"cause is a step too large for the task: lower --learning-rate (here {args.learning_rate:g}, "
+            f"default {Args.learning_rate:g}) or --max-grad-norm (here {args.max_grad_norm:g})"
+        )
+
+
+def first_non_finite(quantities: dict) -> str | None:
+    """The name of the first quantity holding a NaN or an infinity, if any (one check per array)."""
+    for name, value in quantities.items():
+        if not (torch.isfinite(value).all() if isinstance(value, torch.Tensor) else np.isfinite(value).all()):
+            return name
+    return None
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM: a KeyboardInterrupt, so that the run ends as on Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class StopSignals:
+    """SIGINT and SIGTERM (timeout, Slurm, Ray) raise Interrupted, whatever dispositions the process
+    inherited: a background job of a non-interactive shell starts with SIGINT ignored. `hold()` makes
+    later signals wait until the summary is written; leaving the block restores the old handlers."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __enter__(self):
+        self.pending, self.holding, self.old = None, False, {}
+        if threading.current_thread() is threading.main_thread():  # elsewhere Python allows no handlers
+            self.old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum, frame):
+        if self.holding:
+            self.pending = self.pending or signum
+        else:
+            raise Interrupted(signum)
+
+    def hold(self):
+        self.holding = True
+
+    def __exit__(self, *exc):
+        for s, handler in self.old.items():
+            signal.signal(s, handler)
+        if self.pending and exc[0] is None:
+            raise Interrupted(self.pending)
+
+
 # ----------------------------------------------------------------------------------------------------
 # Training
 # ----------------------------------------------------------------------------------------------------
 def train(args: Args) -> dict:
-    """Run PPO as CleanRL's script does; return the summary that is also written to summary.json."""
+    """Run PPO as CleanRL's script does; return the summary that is also written to summary.json.
+
+    A run that does not complete raises (Diverged, Interrupted, the error) after writing its summary."""
+    check_args(args)
     batch_size = args.num_envs * args.num_steps
     if batch_size % args.num_minibatches:
         raise ConfigError(
@@ -316,8 +439,6 @@ def train(args: Args) -> dict:
     rng = np.random.default_rng(args.seed)  # the rollout's action noise (numpy, see below)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     torch.set_num_threads(args.torch_threads)
-    # Argument validation of torch.distributions costs several ops per call; the heads are tested with it on.
-    torch.distributions.Distribution.set_default_validate_args(False)
 
     envs = make_envs(args.env, args.num_envs, args.gamma, args.env_backend)
     obs_shape = envs.single_observation_space.shape
@@ -330,16 +451,21 @@ def train(args: Args) -> dict:
     agent = Agent(int(np.prod(obs_shape)), head)
     optimizer = FlatAdam(agent, lr=args.learning_rate, eps=1e-5)
 
-    os.makedirs(run_dir, exist_ok=True)
+    try:
+        lock = make_run_dir(run_dir)
+    except ConfigError:
+        envs.close()
+        raise
     writer = SummaryWriter(run_dir)
     hparams = {**vars(args), "batch_size": batch_size, "minibatch_size": minibatch_size,
                "num_iterations": num_iterations}  # fmt: skip
     writer.add_text(
         "hyperparameters",
-        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in hparams.items()])),
+        "|param|value|\n|-|-|\n" + "\n".join([f"|{key}|{value}|" for key, value in hparams.items()]),
     )
-    episodes_file = open(os.path.join(run_dir, "episodes.csv"), "w", newline="")
-    updates_file = open(os.path.join(run_dir, "updates.csv"), "w", newline="")
+    # Closed in the finally below, which a with-block would split from the summary it writes.
+    episodes_file = open(os.path.join(run_dir, "episodes.csv"), "w", newline="")  # noqa: SIM115
+    updates_file = open(os.path.join(run_dir, "updates.csv"), "w", newline="")  # noqa: SIM115
     episodes_csv = csv.DictWriter(episodes_file, EPISODE_FIELDS)
     updates_csv = csv.DictWriter(updates_file, UPDATE_FIELDS)
     episodes_csv.writeheader()
@@ -376,9 +502,14 @@ def train(args: Args) -> dict:
             "final_action_std": mean_or_none([u["action_std"] for u in late_updates]),
             "episodes": len(episodes),
             "sps": int(global_step / max(train_seconds or time.time() - start_time, 1e-9)),
-            "status": status, "run_dir": run_dir, "seconds": dict(seconds),
+            "status": status, "run_dir": os.path.basename(run_dir), "seconds": dict(seconds),
         }  # fmt: skip
 
+    # Argument validation of torch.distributions costs several ops per call; the heads are tested with it
+    # on. The default is global: the finally puts back the caller's.
+    validate_args = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    signals = StopSignals().__enter__()
     try:
         # TRY NOT TO MODIFY: start the game
         next_obs = envs.reset(seed=args.seed)
@@ -543,6 +674,7 @@ def train(args: Args) -> dict:
                 )
             episodes_file.flush()
             updates_file.flush()
+            check_finite(iteration, global_step, args, samples, obs, rewards, row, optimizer.param)
             recent = mean_or_none([e["return"] for e in episodes[-10:]])
             print(
                 f"[{args.policy} {args.env} seed {args.seed}] "
@@ -570,22 +702,47 @@ def train(args: Args) -> dict:
                 f"over {args.eval_episodes} deterministic episodes"
             )
         status = "complete"
+    except Diverged as e:
+        status, extra["diverged"] = "diverged", e.where
+        raise
+    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (Interrupted), or a KeyboardInterrupt from the env
+        extra["signal"] = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
+        raise
+    except Exception as e:
+        status, extra["error"] = "failed", f"{type(e).__name__}: {e}"
+        raise
     finally:
-        # Written on success, Ctrl-C and errors alike; an exception then propagates unchanged.
+        # Written on success, signals and errors alike; an exception then propagates unchanged.
+        signals.hold()
         result = {**summary(), **extra}
         write_json_atomic(os.path.join(run_dir, "summary.json"), result)
         episodes_file.close()
         updates_file.close()
         writer.close()
         envs.close()
+        os.close(lock)  # unlocks: the run directory is now safe to move
+        torch.distributions.Distribution.set_default_validate_args(validate_args)
+        signals.__exit__(*sys.exc_info())
     return result
+
+
+def check_finite(update, global_step, args, samples, obs, rewards, row, param) -> None:
+    """Raise Diverged at the first non-finite quantity of this update, in the order they are computed;
+    once per update, so that the rollout pays nothing per step. NaN actions reach the env for at most
+    the rollout that produced them: NaN parameters stop the run before the next one."""
+    quantity = first_non_finite({
+        "actions": samples, "observations": obs, "rewards": rewards,
+        **{key: row[key] for key in DIVERGENCE_FIELDS}, "parameters": param,
+    })  # fmt: skip
+    if quantity:
+        raise Diverged(quantity, update, global_step, args)
 
 
 if __name__ == "__main__":
     cli_args = parse_args()
     try:
         train(cli_args)
-    except ConfigError as e:  # bad input: say what to fix, without a traceback
+    except (ConfigError, Diverged) as e:  # bad input, or a diverged run: say what to fix, without a traceback
         sys.exit(f"error: {e}")
-    except KeyboardInterrupt:  # Ctrl-C: summary.json already says "interrupted"
-        sys.exit(130)
+    except KeyboardInterrupt as e:  # summary.json already says "interrupted"; the shell's code for the signal
+        sys.exit(128 + getattr(e, "signum", signal.SIGINT))

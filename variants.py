@@ -4,11 +4,24 @@ A method is a trainer head (`--policy`) plus the hyperparameters that make it th
 method: GEntmax is the gaussian head with ent_coef 0.01 (paper, "Impact of Boundary
 Action Bias"). The sweep turns a method slug into trainer flags; the plots turn a
 run's summary.json back into the same method, so both read this one table.
+
+They also share what a run directory says about its run (the trainer writes it):
+- summary.json's `status`: complete (every update ran, nothing went non-finite), diverged (an
+  update produced a non-finite loss, parameter, action, ...: the run stopped there), interrupted
+  (SIGINT or SIGTERM stopped it) or failed (an error stopped it; the summary's `error` says which);
+- `incomplete_reason`, the one definition of "this run is done for this cell": the sweep skips a
+  run only when it returns None, and the plots use only such runs (and show diverged ones as such);
+- the lock: a live trainer holds an flock on its directory's lock file, so that a sweep never moves
+  a directory away from under it; the kernel drops the lock when the trainer dies, however it dies.
 """
 
 from __future__ import annotations
 
+import fcntl
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 # Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5,
 # SA-TGaussian k = 2, d_min = 0.01, entropy coefficient 0 as in CleanRL.
@@ -117,3 +130,80 @@ def variant_name(
     if total_timesteps != default_timesteps:
         parts.append(f"T{total_timesteps}")
     return "_".join(parts)
+
+
+# --------------------------------------------------------------------------- run records
+
+
+STATUSES = ("complete", "diverged", "interrupted", "failed")
+# The settings that make a run a seed of one cell, with their JSON types.
+SETTINGS = {
+    "env": str, "policy": str, "seed": int, "total_timesteps": int,
+    "sigma_init": float, "k": float, "d_min": float, "ent_coef": float,
+}  # fmt: skip
+# What the plots read from a complete run (None: no episode ended in the last 10% of the steps).
+RESULTS = ("final_return", "final_abar", "final_action_std")
+LOCK_FILE = ".lock"
+# Where the sweep keeps the directories of runs it redoes, under its logdir; the plots skip it.
+ASIDE_DIR = "aside"
+
+
+class BadSummary(ValueError):
+    """summary.json is missing, not JSON, not an object, or lacks a setting: the message says which."""
+
+
+def _is(value, kind) -> bool:
+    if isinstance(value, bool):  # JSON true is not a seed
+        return False
+    return isinstance(value, (int, float)) if kind is float else isinstance(value, kind)
+
+
+def read_summary(run_dir) -> dict:
+    """The run's summary.json, with every setting present and of its type, or BadSummary."""
+    path = Path(run_dir) / "summary.json"
+    try:
+        summary = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BadSummary("no summary.json") from None
+    except (OSError, ValueError) as e:  # unreadable, or not JSON (a half-written copy, a stray edit)
+        raise BadSummary(f"unreadable summary.json ({type(e).__name__}: {e})") from None
+    if not isinstance(summary, dict):
+        raise BadSummary(f"summary.json holds a {type(summary).__name__}, not an object")
+    bad = [key for key, kind in SETTINGS.items() if not _is(summary.get(key), kind)]
+    if bad:
+        raise BadSummary(f"summary.json lacks (or mistypes) {', '.join(bad)}")
+    return summary
+
+
+def same_setting(a, b) -> bool:
+    # Floats as the sweep passes and names them (`:g`), so that a value and its printed form agree.
+    if isinstance(a, float) or isinstance(b, float):
+        return f"{float(a):g}" == f"{float(b):g}"
+    return a == b
+
+
+def incomplete_reason(summary: dict, expected: dict | None = None) -> str | None:
+    """None when the run is complete (for the cell whose `expected` settings are given), else why not."""
+    status = summary.get("status")
+    if status != "complete":
+        return f"status {status!r}"
+    if not (_is(summary.get("global_step"), int) and summary["global_step"] > 0):
+        return "no global_step"
+    for key in RESULTS:
+        if key not in summary or not (summary[key] is None or _is(summary[key], float)):
+            return f"no {key}"
+    for key, value in (expected or {}).items():
+        if not same_setting(summary.get(key), value):
+            return f"{key} {summary.get(key)!r}, not {value!r}"
+    return None
+
+
+def lock_run_dir(run_dir) -> int:
+    """Lock the run directory for this process; OSError (BlockingIOError: another holds it) if not."""
+    fd = os.open(os.path.join(run_dir, LOCK_FILE), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise
+    return fd

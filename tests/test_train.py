@@ -8,11 +8,13 @@ error path.
 
 import contextlib
 import csv
+import errno
 import importlib.util
 import io
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import types
@@ -27,11 +29,12 @@ import envs as envlib
 import ppo_continuous as pc
 import toy_envs
 from policies import HEADS
+from variants import lock_run_dir
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Toy-task config: 16 updates of 256 steps, 4 minibatches of 64 (CleanRL's default minibatch size); lr 1e-3
 # so a few thousand steps are enough for every head, the only change from the default hyperparameters.
-TOY = dict(total_timesteps=4096, num_steps=256, num_minibatches=4, learning_rate=1e-3)
+TOY = {"total_timesteps": 4096, "num_steps": 256, "num_minibatches": 4, "learning_rate": 1e-3}
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/aBAR", "charts/aBAR_rollout",
         "charts/scale", "charts/action_std", "charts/SPS", "charts/learning_rate", "losses/value_loss",
         "losses/policy_loss", "losses/entropy", "losses/old_approx_kl", "losses/approx_kl", "losses/clipfrac",
@@ -50,9 +53,10 @@ def run(tmp_path, **kw) -> dict:
     args = pc.Args(logdir=str(tmp_path), **kw)
     with contextlib.redirect_stdout(io.StringIO()):
         summary = pc.train(args)
-    with open(os.path.join(summary["run_dir"], "summary.json")) as f:
+    path = os.path.join(tmp_path, summary["run_dir"])  # the summary names the run relative to --logdir
+    with open(os.path.join(path, "summary.json")) as f:
         assert json.load(f) == json.loads(json.dumps(summary))
-    return summary
+    return {**summary, "path": path}
 
 
 def read_csv(run_dir, name):
@@ -75,7 +79,7 @@ def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
         assert s["global_step"] == TOY["total_timesteps"] and s["episodes"] == TOY["total_timesteps"] // 32
         for key in SUMMARY_NUMBERS:
             assert isinstance(s[key], (int, float)) and math.isfinite(s[key]), (key, s[key])
-        episodes = read_csv(s["run_dir"], "episodes.csv")
+        episodes = read_csv(s["path"], "episodes.csv")
         returns = [e["return"] for e in episodes]
         first = np.mean(returns[: len(returns) // 10])
         # final_return: the episodes ending in the last 10% of the steps.
@@ -88,14 +92,14 @@ def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
         if env == "ToyTargetBound-v0":
             low, high = BOUND_TASK_ABAR[policy]
             assert low <= s["final_abar"] <= high, s["final_abar"]
-        updates = read_csv(s["run_dir"], "updates.csv")
+        updates = read_csv(s["path"], "updates.csv")
         assert len(updates) == TOY["total_timesteps"] // TOY["num_steps"]
         assert updates[0]["learning_rate"] == TOY["learning_rate"]  # annealed linearly from here
         assert updates[-1]["learning_rate"] == pytest.approx(TOY["learning_rate"] / len(updates))
         for row in updates:
             assert all(math.isfinite(v) for v in row.values()), row
             assert 0 <= row["aBAR_rollout"] <= 1 and row["scale"] > 0 and 0 < row["action_std"] <= 1
-    ea = events(s["run_dir"])
+    ea = events(s["path"])
     assert set(TAGS) <= set(ea.Tags()["scalars"])
     assert len(ea.Scalars("charts/aBAR")) == s["episodes"]
     assert "hyperparameters/text_summary" in ea.Tags()["tensors"]
@@ -104,7 +108,7 @@ def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
 # -------------------------------------------------------------------- aBAR at init
 def _first_rollout(tmp_path, policy):
     s = run(tmp_path, env="HalfCheetah-v4", policy=policy, total_timesteps=2048)
-    return read_csv(s["run_dir"], "updates.csv")[0]
+    return read_csv(s["path"], "updates.csv")[0]
 
 
 def test_abar_at_initialisation(tmp_path):
@@ -158,7 +162,7 @@ def test_no_stored_transition_comes_from_a_reset_step(tmp_path, monkeypatch, bac
     if backend == "envpool":
         monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
     s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", num_envs=num_envs, env_backend=backend, **TOY)
-    episodes = read_csv(s["run_dir"], "episodes.csv")
+    episodes = read_csv(s["path"], "episodes.csv")
     assert [e["global_step"] for e in episodes] == [32.0 * num_envs * (i // num_envs + 1) for i in range(128)]
     assert all(e["length"] == 32 for e in episodes)
 
@@ -247,15 +251,30 @@ def test_observations_and_rewards_are_normalised_and_clipped_at_10():
 @pytest.mark.parametrize(
     "kw, message",
     [
-        (dict(policy="nope"), "sa-tgaussian"),  # the message lists the heads
-        (dict(env="NoSuchEnv-v0"), "unknown environment 'NoSuchEnv-v0'"),
-        (dict(env="h1hand-walk-v0"), "humanoid_bench"),
-        (dict(env="CartPole-v1"), "Discrete action space"),
-        (dict(env="TestUnbounded-v0"), "unbounded"),
-        (dict(num_steps=100), "not divisible by --num-minibatches 32"),
-        (dict(total_timesteps=1000), "less than one batch"),
-        (dict(policy="beta", sigma_init=1.0), "sigma_init"),
-        (dict(env_backend="nope"), "unknown --env-backend 'nope': choose gym or envpool"),
+        ({"policy": "nope"}, "sa-tgaussian"),  # the message lists the heads
+        ({"env": "NoSuchEnv-v0"}, "unknown environment 'NoSuchEnv-v0'"),
+        ({"env": "h1hand-walk-v0"}, "humanoid_bench"),
+        ({"env": "CartPole-v1"}, "Discrete action space"),
+        ({"env": "TestUnbounded-v0"}, "unbounded"),
+        ({"num_steps": 100}, "not divisible by --num-minibatches 32"),
+        ({"total_timesteps": 1000}, "less than one batch"),
+        ({"policy": "beta", "sigma_init": 1.0}, "sigma_init"),
+        ({"env_backend": "nope"}, "unknown --env-backend 'nope': choose gym or envpool"),
+        # Each of these was a traceback (ZeroDivisionError, a torch error after a whole rollout, ...) or,
+        # for the last ones, a run that went on with a senseless value.
+        ({"num_steps": 0}, "--num-steps must be at least 1"),
+        ({"num_envs": 0}, "--num-envs must be at least 1"),
+        ({"num_minibatches": 0}, "--num-minibatches must be at least 1"),
+        ({"update_epochs": 0}, "--update-epochs must be at least 1"),
+        ({"torch_threads": 0}, "--torch-threads must be at least 1"),
+        ({"gamma": 1.5}, r"--gamma must be in \[0, 1\]"),
+        ({"seed": -1}, "--seed must be in"),
+        ({"learning_rate": -1.0}, "--learning-rate must be a finite number > 0"),
+        ({"k": math.inf}, "--k must be a finite number > 0"),
+        ({"sigma_init": math.inf}, "--sigma-init must be a finite number > 0"),
+        ({"max_grad_norm": math.nan}, "--max-grad-norm must be a finite number > 0"),
+        ({"exp_name": "../../x"}, "--exp-name must be one directory name inside --logdir"),
+        ({"exp_name": "/tmp/x"}, "--exp-name must be one directory name inside --logdir"),
     ],
 )
 def test_bad_input_gets_a_clear_error(tmp_path, kw, message):
@@ -264,6 +283,33 @@ def test_bad_input_gets_a_clear_error(tmp_path, kw, message):
     with pytest.raises(pc.ConfigError, match=message):
         pc.train(pc.Args(logdir=str(tmp_path), **{"env": "ToyTarget-v0", **kw}))
     assert not os.listdir(tmp_path)  # nothing was started
+
+
+def test_unwritable_logdir_gets_a_clear_error(tmp_path, monkeypatch):
+    """A file as --logdir, a path under a file, and a read-only filesystem. The tests run as root, for whom
+    a chmod'ed directory stays writable, so the read-only case is os.makedirs failing as on a ro mount."""
+    (tmp_path / "file").write_text("")
+    kw = dict(env="ToyTarget-v0", exp_name="x", **{**TOY, "total_timesteps": 256})
+    for logdir in (tmp_path / "file", tmp_path / "file" / "below"):
+        with pytest.raises(pc.ConfigError, match="cannot write the run directory .* choose another --logdir"):
+            pc.train(pc.Args(logdir=str(logdir), **kw))
+
+    def read_only(path, exist_ok=False):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), path)
+
+    monkeypatch.setattr(pc.os, "makedirs", read_only)
+    with pytest.raises(pc.ConfigError, match="Read-only file system"):
+        pc.train(pc.Args(logdir=str(tmp_path / "ro"), **kw))
+
+
+def test_a_locked_run_directory_is_not_written(tmp_path):
+    fd = lock_run_dir(tmp_path)  # another process's lock: flock locks conflict across open() calls too
+    try:
+        with pytest.raises(pc.ConfigError, match="another trainer is writing"):
+            pc.make_run_dir(str(tmp_path))
+    finally:
+        os.close(fd)
+    os.close(pc.make_run_dir(str(tmp_path)))  # free once its holder is gone
 
 
 def test_env_from_a_missing_package_names_the_package(tmp_path, monkeypatch):
@@ -296,13 +342,23 @@ def test_cli_flags_are_cleanrl_s():
     assert pc.Args().total_timesteps == 1_000_000 and pc.Args().sigma_init == 0.5
 
 
-def test_cli_prints_the_error_without_a_traceback(tmp_path):
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--policy", "nope"], "error: unknown policy 'nope'"),
+        (["--num-minibatches", "0"], "error: --num-minibatches must be at least 1"),
+        (["--policy", "sa-tgaussian", "--learning-rate", "1000", "--total-timesteps", "512",
+          "--num-steps", "256", "--num-minibatches", "4"], "error: training diverged at update 1"),
+    ],
+)  # fmt: skip
+def test_cli_prints_the_error_without_a_traceback(tmp_path, flags, message):
     p = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--policy", "nope", "--env", "ToyTarget-v0",
-         "--logdir", str(tmp_path)],
-        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+        [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--env", "ToyTarget-v0", "--logdir",
+         str(tmp_path), *flags],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120, check=False,
     )  # fmt: skip
-    assert p.returncode == 1 and p.stderr.startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.splitlines()[-1].startswith(message), p.stderr
 
 
 # ------------------------------------------------------------------ vector env backends
@@ -401,7 +457,7 @@ def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatc
 
 
 def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(tmp_path, monkeypatch):
-    kw = dict(logdir=str(tmp_path), env="HalfCheetah-v4", env_backend="envpool", num_envs=8)
+    kw = {"logdir": str(tmp_path), "env": "HalfCheetah-v4", "env_backend": "envpool", "num_envs": 8}
     monkeypatch.setitem(sys.modules, "envpool", None)  # `import envpool` now raises ImportError
     with pytest.raises(pc.ConfigError, match=r'needs the envpool package.*pip install -e "\.\[envpool\]"'):
         pc.train(pc.Args(**kw))
@@ -446,53 +502,128 @@ def test_real_envpool_backend_trains_and_evaluates(tmp_path):
     assert s["status"] == "complete" and s["global_step"] == 2048 and s["episodes"] == 2
     assert math.isfinite(s["final_return"]) and math.isfinite(s["eval_return"])
     # Env 0's statistics: its first observation, 1024 steps and the reset after its 1000-step episode.
-    assert np.load(os.path.join(s["run_dir"], "obs_rms.npz"))["count"] == pytest.approx(1e-4 + 1 + 1024 + 1)
+    assert np.load(os.path.join(s["path"], "obs_rms.npz"))["count"] == pytest.approx(1e-4 + 1 + 1024 + 1)
 
 
 # ---------------------------------------------------------------------------- runs
 def test_same_seed_same_run(tmp_path):
     kw = dict(env="ToyTargetBound-v0", policy="sa-tgaussian", **{**TOY, "total_timesteps": 2048})
     a, b, c = run(tmp_path, **kw), run(tmp_path, **kw), run(tmp_path, seed=2, **kw)
-    assert a["final_return"] == b["final_return"] and a["run_dir"] != b["run_dir"]
+    assert a["final_return"] == b["final_return"] and a["path"] != b["path"]
 
     def no_sps(summary):
         return [
-            {k: v for k, v in r.items() if k != "SPS"} for r in read_csv(summary["run_dir"], "updates.csv")
+            {k: v for k, v in r.items() if k != "SPS"} for r in read_csv(summary["path"], "updates.csv")
         ]
 
     assert no_sps(a) == no_sps(b)
-    assert read_csv(a["run_dir"], "episodes.csv") == read_csv(b["run_dir"], "episodes.csv")
+    assert read_csv(a["path"], "episodes.csv") == read_csv(b["path"], "episodes.csv")
     assert c["final_return"] != a["final_return"]
 
 
 @pytest.mark.parametrize(
-    "env, exc", [("TestCrash-v0", KeyboardInterrupt), ("TestCrashError-v0", RuntimeError)]
+    "env, exc, status",
+    [("TestCrash-v0", KeyboardInterrupt, "interrupted"), ("TestCrashError-v0", RuntimeError, "failed")],
 )
-def test_interrupted_run_still_writes_its_summary(tmp_path, env, exc):
+def test_interrupted_run_still_writes_its_summary(tmp_path, env, exc, status):
     with pytest.raises(exc), contextlib.redirect_stdout(io.StringIO()):
         pc.train(pc.Args(logdir=str(tmp_path), env=env, exp_name="crash", **TOY))
     with open(tmp_path / "crash" / "summary.json") as f:
         s = json.load(f)
-    assert s["status"] == "interrupted" and s["global_step"] == 300 and s["episodes"] == 9
+    assert s["status"] == status and s["global_step"] == 300 and s["episodes"] == 9
+    assert s.get("error") == ("RuntimeError: test" if exc is RuntimeError else None)
     assert len(read_csv(tmp_path / "crash", "episodes.csv")) == 9  # rows written before the crash are kept
+
+
+def strict_json(path) -> dict:
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+
+    with open(path) as f:
+        return json.load(f, parse_constant=refuse)
+
+
+# A learning rate of 1000 blows the toy task's first update up (HalfCheetah's does at 1.0, by update 3).
+DIVERGING = dict(env="ToyTarget-v0", policy="sa-tgaussian", **{**TOY, "learning_rate": 1e3})
+
+
+def test_a_diverging_run_stops_with_a_diverged_summary_in_strict_json(tmp_path):
+    with pytest.raises(pc.Diverged, match="update 1 .* lower --learning-rate") as e:
+        run(tmp_path, exp_name="d", **DIVERGING)
+    s = strict_json(tmp_path / "d" / "summary.json")
+    assert s["status"] == "diverged" and s["diverged"] == e.value.where
+    assert s["diverged"]["update"] == 1 and s["diverged"]["global_step"] == 256 == s["global_step"]
+    assert s["diverged"]["quantity"] in pc.DIVERGENCE_FIELDS + ["parameters"]
+
+
+def test_the_divergence_check_names_the_first_non_finite_quantity():
+    ok = np.zeros(3)
+    assert pc.first_non_finite({"a": ok, "b": torch.zeros(2), "c": 1.0}) is None
+    assert pc.first_non_finite({"a": ok, "b": torch.tensor([0.0, math.inf]), "c": math.nan}) == "b"
+    assert pc.first_non_finite({"a": np.array([math.nan]), "b": torch.zeros(1)}) == "a"
+
+
+def test_summary_json_is_strict_json(tmp_path):
+    data = {"a": math.nan, "b": [math.inf, 1.5], "c": {"d": -math.inf}}
+    pc.write_json_atomic(str(tmp_path / "s.json"), data)
+    assert strict_json(tmp_path / "s.json") == {"a": None, "b": [None, 1.5], "c": {"d": None}}
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_train_leaves_torch_s_argument_validation_default_as_it_was(tmp_path, before):
+    dist = torch.distributions.Distribution
+    old = dist._validate_args
+    dist.set_default_validate_args(before)
+    try:
+        run(tmp_path, env="ToyTarget-v0", **{**TOY, "total_timesteps": 256})
+        assert dist._validate_args is before
+        with pytest.raises(pc.Diverged):  # and on the way out through an exception
+            run(tmp_path, **DIVERGING)
+        assert dist._validate_args is before
+    finally:
+        dist.set_default_validate_args(old)
+
+
+def start_trainer(tmp_path, **popen):
+    """A long toy run as a CLI process, returned once it has printed its first update."""
+    cmd = [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--env", "ToyTarget-v0", "--logdir",
+           str(tmp_path), "--exp-name", "sig", "--total-timesteps", "1e7", "--num-steps", "256",
+           "--num-minibatches", "4"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    assert "step" in p.stdout.readline()
+    return p
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_an_inherited_ignored_sigint_end_the_run_interrupted(tmp_path, sig):
+    # SIGINT ignored, as in a background job of a non-interactive shell: the trainer takes it anyway.
+    p = start_trainer(tmp_path, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + sig and "Traceback" not in err, err
+    s = strict_json(tmp_path / "sig" / "summary.json")
+    assert s["status"] == "interrupted" and s["signal"] == sig.name and s["global_step"] < 10**7
+    # The same --exp-name again: refused, not overwritten.
+    with pytest.raises(pc.ConfigError, match="already holds a run"):
+        run(tmp_path, env="ToyTarget-v0", exp_name="sig", **TOY)
 
 
 def test_exp_name_is_the_run_directory_and_is_not_overwritten(tmp_path):
     s = run(tmp_path, env="ToyTarget-v0", exp_name="mine", **{**TOY, "total_timesteps": 256})
-    assert s["run_dir"] == str(tmp_path / "mine")
+    assert s["run_dir"] == "mine" and s["path"] == str(tmp_path / "mine")
     with pytest.raises(pc.ConfigError, match="already holds a run"):
         run(tmp_path, env="ToyTarget-v0", exp_name="mine", **{**TOY, "total_timesteps": 256})
 
 
 def test_save_model_and_deterministic_evaluation(tmp_path):
     s = run(tmp_path, env="ToyTargetBound-v0", policy="gaussian", save_model=True, eval_episodes=3, **TOY)
-    ea = events(s["run_dir"])
+    ea = events(s["path"])
     assert [e.value for e in ea.Scalars("eval/episodic_return")] == pytest.approx([s["eval_return"]] * 3)
     # Deterministic: the location is past the bound by now, so the clipped mean action is exactly +1.
     assert s["eval_return"] > s["final_return"] and s["eval_abar"] == 1.0
     agent = pc.Agent(2, HEADS["gaussian"](1))
-    agent.load_state_dict(torch.load(os.path.join(s["run_dir"], "agent.cleanrl_model")))
-    assert np.load(os.path.join(s["run_dir"], "obs_rms.npz"))["count"] > TOY["total_timesteps"]
+    agent.load_state_dict(torch.load(os.path.join(s["path"], "agent.cleanrl_model")))
+    assert np.load(os.path.join(s["path"], "obs_rms.npz"))["count"] > TOY["total_timesteps"]
 
 
 # ----------------------------------------------------------------------- optimizer
@@ -568,5 +699,5 @@ def test_entropy_bonus_reaches_the_gradient(tmp_path):
     # GEntmax is gaussian with ent_coef 0.01; a large coefficient must visibly hold the scale up.
     kw = dict(env="ToyTarget-v0", policy="gaussian", **{**TOY, "total_timesteps": 2048})
     plain, bonus = run(tmp_path, **kw), run(tmp_path, ent_coef=0.5, **kw)
-    scale = [read_csv(s["run_dir"], "updates.csv")[-1]["scale"] for s in (plain, bonus)]
+    scale = [read_csv(s["path"], "updates.csv")[-1]["scale"] for s in (plain, bonus)]
     assert scale[0] < 0.5 < scale[1], scale
