@@ -7,7 +7,8 @@
 
 Each run is one trainer process in its own directory LOGDIR/<env>__<variant>__s<seed>,
 named only by its settings, so rerunning a sweep skips what is complete and redoes
-what was interrupted or failed. Arguments after `--` go to every trainer call. The runs
+anything else (variants.incomplete_reason), keeping the old directory in LOGDIR/aside/.
+Arguments after `--` go to every trainer call and into the run names. The runs
 go to child processes here (the local backend) or to Ray tasks on a cluster (--backend
 ray, `pip install -e ".[ray]"`), which run each the same way on the node Ray picks.
 """
@@ -16,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import ctypes
+import functools
 import importlib.metadata
 import importlib.util
-import json
 import os
+import re
 import shlex
-import shutil
 import signal
 import subprocess
 import sys
@@ -30,7 +32,18 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from variants import D_MIN, METHODS, SIGMA_INIT, K, variant_name
+from variants import (
+    ASIDE_DIR,
+    D_MIN,
+    METHODS,
+    SIGMA_INIT,
+    BadSummary,
+    K,
+    incomplete_reason,
+    lock_run_dir,
+    read_summary,
+    variant_name,
+)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_TIMESTEPS = 1_000_000  # CleanRL's ppo_continuous_action default; the paper gives no budget
@@ -128,6 +141,40 @@ PRESETS: dict[str, Preset] = {
 # --------------------------------------------------------------------------- runs
 
 
+# Trainer flags that make a run's cell: the sweep sets them, and says which of its options does instead.
+CELL_FLAGS = {
+    "--env": "--envs", "--policy": "--policies", "--seed": "--seeds",
+    "--total-timesteps": "--total-timesteps",
+    "--sigma-init": "--sigma-inits", "--k": "--ks", "--d-min": "--d-mins",
+    "--ent-coef": "--policies (gentmax is gaussian with ent_coef 0.01)",
+    "--logdir": "--logdir", "--exp-name": "nothing: the sweep names every run",
+}  # fmt: skip
+NAMEABLE = re.compile(r"--[a-z][a-z0-9-]*")
+NAMEABLE_VALUE = re.compile(r"[A-Za-z0-9.+-]+")
+
+
+def passthrough_names(extra: list[str]) -> tuple[str, ...]:
+    """The run-name parts of the arguments after `--`, sorted by flag (`--num-steps 128` is
+    `num-steps128`), so that runs with other trainer settings get other directories; SystemExit for
+    an argument that is a cell's setting or that cannot be named."""
+    parts, i = {}, 0
+    while i < len(extra):
+        flag, _, value = extra[i].partition("=")
+        if flag in CELL_FLAGS:
+            raise SystemExit(f"{flag} after `--` is a setting the sweep sets per run: use {CELL_FLAGS[flag]}")
+        if not NAMEABLE.fullmatch(flag):
+            raise SystemExit(f"cannot name the run for {extra[i]!r} after `--`: pass --flag value pairs")
+        if not value and i + 1 < len(extra) and not extra[i + 1].startswith("--"):
+            value, i = extra[i + 1], i + 1
+        if value and not NAMEABLE_VALUE.fullmatch(value):
+            raise SystemExit(f"cannot name the run for {flag} {value!r} after `--`: use letters, digits, .+-")
+        if flag in parts:
+            raise SystemExit(f"{flag} is given twice after `--`")
+        parts[flag] = flag[2:] + value
+        i += 1
+    return tuple(parts[f] for f in sorted(parts))
+
+
 @dataclass(frozen=True)
 class RunSpec:
     env: str
@@ -137,13 +184,23 @@ class RunSpec:
     k: float
     d_min: float
     total_timesteps: int
+    extra: tuple[str, ...] = ()  # trainer arguments after `--`, passed as they are
 
     @property
     def run_id(self) -> str:
         variant = variant_name(
             self.method, self.sigma_init, self.k, self.d_min, self.total_timesteps, DEFAULT_TIMESTEPS
         )
+        variant = "_".join([variant, *passthrough_names(list(self.extra))])
         return f"{self.env.replace('/', '-')}__{variant}__s{self.seed}"
+
+    def settings(self) -> dict:
+        """What the run's summary.json must say for the run to be this spec's (variants.SETTINGS)."""
+        m = METHODS[self.method]
+        return {
+            "env": self.env, "policy": m.policy, "seed": self.seed, "total_timesteps": self.total_timesteps,
+            "sigma_init": self.sigma_init, "k": self.k, "d_min": self.d_min, "ent_coef": m.ent_coef,
+        }  # fmt: skip
 
     def trainer_args(self, logdir: Path) -> list[str]:
         m = METHODS[self.method]
@@ -158,10 +215,11 @@ class RunSpec:
             "--ent-coef", f"{m.ent_coef:g}",
             "--logdir", str(logdir),
             "--exp-name", self.run_id,
+            *self.extra,
         ]  # fmt: skip
 
 
-def expand(preset: Preset, envs: list[str], total_timesteps: int) -> list[RunSpec]:
+def expand(preset: Preset, envs: list[str], total_timesteps: int, extra: tuple = ()) -> list[RunSpec]:
     """The grid, in an order that finishes whole seeds of all cells first, so a sweep
     stopped halfway still gives every (task, method) cell some seeds."""
     specs = []
@@ -173,7 +231,7 @@ def expand(preset: Preset, envs: list[str], total_timesteps: int) -> list[RunSpe
                     # k and d_min grids only multiply the head that reads them.
                     for k in preset.ks if uses else [K]:
                         for d_min in preset.d_mins if uses else [D_MIN]:
-                            specs.append(RunSpec(env, method, seed, sigma, k, d_min, total_timesteps))
+                            specs.append(RunSpec(env, method, seed, sigma, k, d_min, total_timesteps, extra))
     return list(dict.fromkeys(specs))  # drop duplicates, keep order
 
 
@@ -187,26 +245,64 @@ def log_path(logdir: Path, spec: RunSpec) -> Path:
     return logdir / "logs" / f"{spec.run_id}.log"
 
 
-def read_summary(path: Path) -> dict | None:
+def why_incomplete(logdir: Path, spec: RunSpec) -> str | None:
+    """None when the spec's run is complete, with this spec's settings; else why not."""
     try:
-        return json.loads((path / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
+        return incomplete_reason(read_summary(run_dir(logdir, spec)), spec.settings())
+    except BadSummary as e:
+        return str(e)
 
 
 def is_complete(logdir: Path, spec: RunSpec) -> bool:
-    s = read_summary(run_dir(logdir, spec))
-    return (
-        bool(s)
-        and s.get("status") == "complete"
-        and int(s.get("total_timesteps", -1)) == spec.total_timesteps
-    )
+    return why_incomplete(logdir, spec) is None
+
+
+class RunBusy(Exception):
+    """A live trainer holds the run directory (another sweep's, or one a killed sweep left)."""
+
+
+def set_aside(logdir: Path, spec: RunSpec) -> Path | None:
+    """Move whatever is where the spec's run goes (an old run, a stray file) to LOGDIR/aside/, so that
+    the rerun starts clean (TensorBoard would mix the old curves in) and nothing is deleted. RunBusy if
+    a live trainer holds it: its lock is taken for the move, so no trainer can start writing meanwhile."""
+    path = run_dir(logdir, spec)
+    if not os.path.lexists(path):
+        return None
+    try:
+        lock = lock_run_dir(path) if path.is_dir() else None
+    except BlockingIOError:
+        raise RunBusy(f"a live trainer holds {path}: not started (stop that trainer, then rerun)") from None
+    try:
+        aside = logdir / ASIDE_DIR
+        aside.mkdir(exist_ok=True)
+        dest = aside / f"{spec.run_id}.{time.strftime('%Y%m%d-%H%M%S')}"
+        n = 1
+        while os.path.lexists(dest):
+            dest, n = aside / f"{spec.run_id}.{time.strftime('%Y%m%d-%H%M%S')}-{n}", n + 1
+        path.rename(dest)
+        return dest
+    finally:
+        if lock is not None:
+            os.close(lock)
+
+
+def _die_with_parent(sweep_pid: int) -> None:
+    """In the child before exec: get SIGTERM when the thread that started it dies, the sweep killed -9
+    included (prctl PR_SET_PDEATHSIG; Linux), and so write an interrupted summary instead of running on.
+    The worker thread that starts a trainer waits for it, so it lives as long as the sweep wants the run."""
+    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != sweep_pid:  # the sweep died before prctl: no signal would come
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+_PR_SET_PDEATHSIG = 1
 
 
 @dataclass
 class Result:
     spec: RunSpec
-    status: str  # done | skipped | failed | interrupted
+    status: str  # done | skipped | failed | diverged | interrupted
     log: Path
     seconds: float = 0.0
     detail: str = ""
@@ -220,8 +316,8 @@ class LocalBackend:
     `close()`; RayBackend is the other one. The grid and the resume logic are run_all's.
     """
 
-    def __init__(self, trainer: list[str], logdir: Path, extra_args: list[str]):
-        self.trainer, self.logdir, self.extra_args = trainer, logdir, extra_args
+    def __init__(self, trainer: list[str], logdir: Path):
+        self.trainer, self.logdir = trainer, logdir
         self.stopping = threading.Event()
         self._procs: dict[int, subprocess.Popen] = {}
         self._lock = threading.Lock()
@@ -230,39 +326,61 @@ class LocalBackend:
         log = log_path(self.logdir, spec)
         if self.stopping.is_set():
             return Result(spec, "interrupted", log, detail="not started")
-        stale = run_dir(self.logdir, spec)
-        if stale.exists():
-            # An incomplete run restarts from scratch; its old curves would otherwise
-            # mix into the new ones (TensorBoard keeps every event file it finds).
-            shutil.rmtree(stale)
-        cmd = self.trainer + spec.trainer_args(self.logdir) + self.extra_args
+        t0 = time.time()
+        try:
+            rc = self._start_and_wait(spec, log)
+        except RunBusy as e:
+            return Result(spec, "failed", log, detail=str(e))
+        except OSError as e:  # this run's filesystem step failed (read-only logdir, full disk); others go on
+            return Result(spec, "failed", log, time.time() - t0, f"{type(e).__name__}: {e}")
+        seconds = time.time() - t0
+        if rc is None:
+            return Result(spec, "interrupted", log, detail="not started")
+        why = why_incomplete(self.logdir, spec)
+        if rc == 0 and why is None:
+            return Result(spec, "done", log, seconds)
+        try:
+            summary = read_summary(run_dir(self.logdir, spec))
+        except BadSummary:
+            summary = {}
+        status = summary.get("status")
+        if self.stopping.is_set() or status == "interrupted":  # the sweep's Ctrl-C, or a signal from outside
+            return Result(spec, "interrupted", log, seconds, f"exit code {rc} {summary.get('signal', '')}")
+        if status == "diverged":
+            return Result(spec, "diverged", log, seconds, f"exit code {rc}, {summary.get('diverged')}")
+        if rc != 0:
+            return Result(spec, "failed", log, seconds, f"exit code {rc}")
+        return Result(spec, "failed", log, seconds, f"exit code 0 but {why}")
+
+    def _start_and_wait(self, spec: RunSpec, log: Path) -> int | None:
+        """The trainer's exit code, or None if the sweep stopped before it started."""
+        aside = set_aside(self.logdir, spec)
+        cmd = self.trainer + spec.trainer_args(self.logdir)
         # One torch/BLAS thread per run: the workers already fill the cores.
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
         log.parent.mkdir(parents=True, exist_ok=True)
-        t0 = time.time()
         with open(log, "a") as f:
+            if aside:
+                f.write(f"--- the previous {run_dir(self.logdir, spec).name} is kept as {aside}\n")
             f.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
             f.flush()
             with self._lock:  # so that interrupt() sees every process started before it
                 if self.stopping.is_set():
-                    return Result(spec, "interrupted", log, detail="not started")
+                    return None
                 # Own session: the terminal's Ctrl-C reaches only the sweep, which then
-                # stops each run itself (and whatever the run spawned) in order.
+                # stops each run itself (and whatever the run spawned) in order. The preexec_fn
+                # is one prctl call through a function loaded before the fork: no lock, no import,
+                # none of what makes preexec_fn unsafe next to threads.
+                die_with_sweep = functools.partial(_die_with_parent, os.getpid()) if _LIBC else None
                 proc = subprocess.Popen(
-                    cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True
-                )
+                    cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True,
+                    preexec_fn=die_with_sweep,  # noqa: PLW1509
+                )  # fmt: skip
                 self._procs[proc.pid] = proc
             rc = proc.wait()
             with self._lock:
                 self._procs.pop(proc.pid, None)
-        seconds = time.time() - t0
-        if self.stopping.is_set():
-            return Result(spec, "interrupted", log, seconds, f"exit code {rc}")
-        if rc != 0:
-            return Result(spec, "failed", log, seconds, f"exit code {rc}")
-        if not is_complete(self.logdir, spec):
-            return Result(spec, "failed", log, seconds, "exit code 0 but no complete summary.json")
-        return Result(spec, "done", log, seconds)
+        return rc
 
     def interrupt(self) -> None:
         """SIGINT every running trainer, then SIGKILL the process groups that outlive the grace time."""
@@ -295,14 +413,14 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def run_on_node(trainer: list[str], logdir: Path, extra_args: list[str], spec: RunSpec) -> Result:
+def run_on_node(trainer: list[str], logdir: Path, spec: RunSpec) -> Result:
     """A Ray task's body: one run through a LocalBackend on the node that got the task.
 
     Ray's cancel (the sweep's Ctrl-C) raises KeyboardInterrupt in the task only between
     Python bytecodes, never inside a blocking wait for the trainer, so the run waits in a
     thread while this one polls; the interrupt then stops the trainer as a local sweep does.
     """
-    backend = LocalBackend(trainer, logdir, extra_args)
+    backend = LocalBackend(trainer, logdir)
 
     def run():
         # Ray's workers block SIGINT, and a child inherits the signal mask of the thread that
@@ -331,7 +449,7 @@ class RayBackend:
     nodes write the runs, this process reads them to resume and to report).
     """
 
-    def __init__(self, trainer: list[str], logdir: Path, extra_args: list[str], address=None, num_cpus=None):
+    def __init__(self, trainer: list[str], logdir: Path, address=None, num_cpus=None):
         try:
             import ray  # only here: the local backend needs no Ray
         except ImportError as e:
@@ -343,7 +461,7 @@ class RayBackend:
             ray.init(num_cpus=num_cpus, include_dashboard=False)
         # No retries: a run that fails is reported (and redone by the next sweep), as locally.
         self._task = ray.remote(num_cpus=1, max_retries=0)(run_on_node)
-        self.trainer, self.logdir, self.extra_args = trainer, logdir, extra_args
+        self.trainer, self.logdir = trainer, logdir
         self.stopping = threading.Event()
         self._refs: set = set()  # tasks submitted and not yet returned
         self._lock = threading.Lock()
@@ -356,7 +474,7 @@ class RayBackend:
         with self._lock:  # so that interrupt() cancels every task submitted before it
             if self.stopping.is_set():
                 return Result(spec, "interrupted", log, detail="not started")
-            ref = self._task.remote(self.trainer, self.logdir, self.extra_args, spec)
+            ref = self._task.remote(self.trainer, self.logdir, spec)
             self._refs.add(ref)
         t0 = time.time()
         try:
@@ -436,17 +554,18 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print) -> list[Resu
 
 
 def report(results: list[Result], log=print) -> int:
-    by = {s: [r for r in results if r.status == s] for s in ("done", "skipped", "failed", "interrupted")}
+    statuses = ("done", "skipped", "failed", "diverged", "interrupted")
+    by = {s: [r for r in results if r.status == s] for s in statuses}
     log("\nsummary: " + ", ".join(f"{len(v)} {k}" for k, v in by.items()))
-    for r in by["failed"]:
-        log(f"  failed: {r.spec.run_id} ({r.detail}); log: {r.log}")
+    for r in by["failed"] + by["diverged"]:
+        log(f"  {r.status}: {r.spec.run_id} ({r.detail}); log: {r.log}")
     started = [r for r in by["interrupted"] if r.detail != "not started"]
     for r in started:
         log(f"  interrupted: {r.spec.run_id}; log: {r.log}")
     if by["interrupted"]:
         log("rerun the same command to resume: complete runs are skipped")
         return 130
-    return 1 if by["failed"] else 0
+    return 1 if by["failed"] or by["diverged"] else 0
 
 
 # --------------------------------------------------------------------------- CLI
@@ -493,6 +612,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policies", help=f"comma-separated methods instead of the preset's; from {', '.join(METHODS)}"
     )
     p.add_argument("--seeds", help="seeds instead of the preset's, e.g. 1-3 or 1,4,7")
+    for name, what in [("sigma-inits", "sigma_init"), ("ks", "k"), ("d-mins", "d_min")]:
+        p.add_argument(f"--{name}", help=f"comma-separated {what} values instead of the preset's")
     p.add_argument("--total-timesteps", type=int, default=DEFAULT_TIMESTEPS)
     p.add_argument(
         "--logdir", type=Path, default=ROOT / "runs", help="default: runs/ in the repo, shared by all presets"
@@ -517,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def specs_from_args(args: argparse.Namespace, log=note) -> list[RunSpec]:
+def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -> list[RunSpec]:
     preset = PRESETS[args.preset]
     if args.policies:
         methods = parse_list(args.policies)
@@ -527,8 +648,12 @@ def specs_from_args(args: argparse.Namespace, log=note) -> list[RunSpec]:
         preset = replace(preset, methods=methods)
     if args.seeds:
         preset = replace(preset, seeds=parse_list(args.seeds, int))
+    for option, grid in (("sigma_inits", "sigma_inits"), ("ks", "ks"), ("d_mins", "d_mins")):
+        if getattr(args, option):
+            preset = replace(preset, **{grid: parse_list(getattr(args, option), float)})
+    passthrough_names(list(extra))  # refuses what it cannot name, before any run starts
     envs = parse_list(args.envs) if args.envs else preset.tasks(log)
-    return expand(preset, envs, args.total_timesteps)
+    return expand(preset, envs, args.total_timesteps, tuple(extra))
 
 
 def _raise_interrupt(signum, frame):
@@ -543,7 +668,7 @@ def main(argv: list[str] | None = None) -> int:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1 :]
     args = build_parser().parse_args(argv)
-    specs = specs_from_args(args)
+    specs = specs_from_args(args, extra)
     logdir = args.logdir.resolve()
     trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
     if args.dry_run:
@@ -551,16 +676,16 @@ def main(argv: list[str] | None = None) -> int:
         for s in specs:
             done = is_complete(logdir, s)
             complete += done
-            print(("[complete] " if done else "") + shlex.join(trainer + s.trainer_args(logdir) + extra))
+            print(("[complete] " if done else "") + shlex.join(trainer + s.trainer_args(logdir)))
         print(f"{len(specs)} runs ({complete} complete, {len(specs) - complete} to run)")
         return 0
     if args.address and args.backend != "ray":
         raise SystemExit("--address is for --backend ray")
     if args.backend == "ray":
-        backend = RayBackend(trainer, logdir, extra, args.address, num_cpus=args.jobs or default_workers())
+        backend = RayBackend(trainer, logdir, args.address, num_cpus=args.jobs or default_workers())
         jobs = args.jobs or backend.cpus()
     else:
-        backend, jobs = LocalBackend(trainer, logdir, extra), args.jobs or default_workers()
+        backend, jobs = LocalBackend(trainer, logdir), args.jobs or default_workers()
     # After ray.init, which installs handlers of its own. Also for SIGINT: a sweep started
     # with `&` from a script inherits SIGINT ignored, and so would its trainers, which then
     # could not write their "interrupted" summaries.

@@ -32,7 +32,9 @@ def write_run(
     total_timesteps=2048,
     status="complete",
     base_return=100.0,
+    **extra,
 ) -> Path:
+    """One run's files; `extra` goes into summary.json (e.g. a diverged run's `diverged`)."""
     rng = np.random.default_rng(abs(hash((env, policy, seed, sigma_init, k, d_min, ent_coef))) % 2**32)
     run_dir.mkdir(parents=True, exist_ok=True)
     steps = np.linspace(total_timesteps / 8, total_timesteps, 8).astype(int)
@@ -65,6 +67,7 @@ def write_run(
         "final_action_std": float(std[-1]),
         "sps": 1000.0,
         "status": status,
+        **extra,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary))
     return run_dir

@@ -3,8 +3,11 @@ toy-task run through the trainer, and the same on a local Ray instance (where ra
 
 from __future__ import annotations
 
+import dataclasses
+import errno
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -128,6 +131,10 @@ def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
         for m in ("gaussian", "tgaussian"):
             assert _status(tmp_path, f"ToyTarget-v0__{m}_T256__s{seed}") == "complete"
     assert failed_log.read_text().count("=== ") == 2  # the log keeps both attempts
+    # The runs that were redone are kept aside, not deleted.
+    aside = sorted(p.name.split(".")[0] for p in (tmp_path / "aside").iterdir())
+    assert aside == ["ToyTarget-v0__gaussian_T256__s2", "ToyTarget-v0__tgaussian_T256__s1",
+                     "ToyTarget-v0__tgaussian_T256__s2"]  # fmt: skip
     third = _sweep(tmp_path)
     assert "0 done, 4 skipped" in third.stdout
 
@@ -156,7 +163,7 @@ def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
     out, _ = proc.communicate(timeout=30)
     assert time.time() - t0 < 10  # not the 60 s sleep
     assert proc.returncode == 130, out
-    assert "0 done, 0 skipped, 0 failed, 3 interrupted" in out
+    assert "0 done, 0 skipped, 0 failed, 0 diverged, 3 interrupted" in out
     # The trainers got SIGINT and wrote their interrupted summaries; the third never started.
     assert (
         sorted(_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in (1, 2)) == ["interrupted"] * 2
@@ -164,6 +171,168 @@ def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
     assert not (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists()
     again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3")
     assert "3 done, 0 skipped" in again.stdout
+
+
+def test_a_diverged_and_a_sigterm_killed_trainer_are_reported_and_redone(tmp_path):
+    first = _sweep(tmp_path, env={"FAKE_DIVERGE_SEEDS": "1", "FAKE_SIGTERM_SEEDS": "2"})
+    assert first.returncode == 130, first.stdout + first.stderr  # interrupted runs: rerun to resume
+    assert "0 done, 0 skipped, 0 failed, 2 diverged, 2 interrupted" in first.stdout
+    assert "diverged: ToyTarget-v0__gaussian_T256__s1 (exit code 1, {'quantity': 'parameters'" in first.stdout
+    assert "interrupted: ToyTarget-v0__tgaussian_T256__s2; log:" in first.stdout
+    assert _status(tmp_path, "ToyTarget-v0__gaussian_T256__s1") == "diverged"
+    s2 = json.loads((tmp_path / "ToyTarget-v0__gaussian_T256__s2" / "summary.json").read_text())
+    assert s2["status"] == "interrupted" and s2["signal"] == "SIGTERM"
+    again = _sweep(tmp_path)
+    assert again.returncode == 0 and "4 done, 0 skipped" in again.stdout, again.stdout
+
+
+SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
+GOOD = {**SPEC.settings(), "status": "complete", "global_step": 256, "final_return": -3.0,
+        "final_abar": 0.1, "final_action_std": 0.4}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "summary, reason",
+    [
+        (GOOD, None),
+        ({**GOOD, "final_return": None}, None),  # no episode ended in the last 10% of the steps: complete
+        ({"status": "complete", "total_timesteps": 256}, "lacks (or mistypes) env, policy, seed"),
+        ([1, 2], "holds a list, not an object"),
+        ("{not json", "unreadable summary.json"),
+        ({k: v for k, v in GOOD.items() if k != "final_return"}, "no final_return"),
+        ({**GOOD, "sigma_init": 0.3}, "sigma_init 0.3, not 0.5"),  # two settings in one cell
+        ({**GOOD, "ent_coef": 0.01}, "ent_coef 0.01, not 0.0"),
+        ({**GOOD, "status": "diverged"}, "status 'diverged'"),
+        ({**GOOD, "seed": True}, "mistypes) seed"),
+    ],
+)
+def test_complete_means_status_fields_and_the_cell_s_settings(tmp_path, summary, reason):
+    (tmp_path / SPEC.run_id).mkdir()
+    text = summary if isinstance(summary, str) else json.dumps(summary)
+    (tmp_path / SPEC.run_id / "summary.json").write_text(text)
+    got = sweep.why_incomplete(tmp_path, SPEC)
+    assert got == reason if reason is None else reason in got
+
+
+def test_corrupt_or_foreign_summaries_are_rerun_and_kept_aside(tmp_path):
+    foreign = json.dumps({**GOOD, "sigma_init": 0.3})  # another setting filed under the default's name
+    bad = ['{"status": "complete", "total_timesteps": 256}', "[1, 2]", foreign]
+    names = [f"ToyTarget-v0__{m}_T256__s{s}" for m, s in [("gaussian", 1), ("gaussian", 2), ("tgaussian", 1)]]
+    for name, text in zip(names, bad):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(text)
+    (tmp_path / "ToyTarget-v0__tgaussian_T256__s2").write_text("a file where a run directory goes")
+    out = _sweep(tmp_path)
+    assert out.returncode == 0 and "4 done, 0 skipped, 0 failed" in out.stdout, out.stdout + out.stderr
+    kept = {p.name.split(".")[0]: p for p in (tmp_path / "aside").iterdir()}
+    assert sorted(kept) == sorted([*names, "ToyTarget-v0__tgaussian_T256__s2"])
+    assert (kept[names[1]] / "summary.json").read_text() == "[1, 2]"
+
+
+def test_an_unwritable_logdir_fails_each_run_and_still_reports(tmp_path):
+    """Read-only simulated by a logdir below a file (as root, a chmod'ed directory stays writable):
+    every filesystem step fails as on a read-only mount, with an OSError."""
+    (tmp_path / "file").write_text("")
+    out = _sweep(tmp_path / "file" / "runs")
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    assert "summary: 0 done, 0 skipped, 4 failed" in out.stdout
+    assert "failed: ToyTarget-v0__gaussian_T256__s1 (NotADirectoryError:" in out.stdout
+
+
+def test_one_failing_filesystem_step_fails_only_its_run(tmp_path, monkeypatch):
+    def read_only(logdir, spec):
+        if spec.seed == 1:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(logdir / spec.run_id))
+
+    monkeypatch.setattr(sweep, "set_aside", read_only)
+    specs = [dataclasses.replace(SPEC, seed=s) for s in (1, 2)]
+    results = sweep.run_all(specs, sweep.LocalBackend(FAKE.split(), tmp_path), 2, log=lambda *_: None)
+    assert sorted((r.spec.seed, r.status) for r in results) == [(1, "failed"), (2, "done")]
+    assert "Read-only file system" in next(r.detail for r in results if r.status == "failed")
+
+
+def _wait_for_trainers(logdir, n, proc):
+    logs = Path(logdir) / "logs"
+    deadline = time.time() + 30
+    while time.time() < deadline:
+        started = [p.read_text() for p in logs.glob("*.log")] if logs.exists() else []
+        pids = [int(t.split(" pid ")[1].split()[0]) for t in started if "fake trainer" in t]
+        if len(pids) == n:
+            return pids
+        time.sleep(0.1)
+    proc.kill()
+    pytest.fail("the fake trainers never started")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return False
+
+
+def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path):
+    args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)],
+        env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
+        stdout=subprocess.DEVNULL,
+    )
+    pids = _wait_for_trainers(tmp_path, 2, proc)
+    proc.kill()
+    proc.wait()
+    deadline = time.time() + 10
+    while any(map(_alive, pids)) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(map(_alive, pids))
+    # They got SIGTERM (the parent-death signal) and wrote their interrupted summaries.
+    for s in (1, 2):
+        summary = json.loads((tmp_path / f"ToyTarget-v0__gaussian_T256__s{s}" / "summary.json").read_text())
+        assert summary["status"] == "interrupted" and summary["signal"] == "SIGTERM"
+    assert "3 done, 0 skipped" in _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3").stdout
+
+
+def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path):
+    # A trainer that outlived its sweep (or another sweep's), writing seed 1's run.
+    live = subprocess.Popen(
+        [*FAKE.split(), *SPEC.trainer_args(tmp_path)], env=dict(os.environ, FAKE_SLEEP="60"),
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert "fake trainer" in live.stdout.readline()
+        out = _sweep(tmp_path, "--policies", "gaussian")
+        assert out.returncode == 1 and "1 done, 0 skipped, 1 failed" in out.stdout, out.stdout
+        assert f"failed: {SPEC.run_id} (a live trainer holds {tmp_path / SPEC.run_id}" in out.stdout
+        assert (tmp_path / SPEC.run_id).is_dir() and not (tmp_path / "aside").exists()
+        assert live.poll() is None
+    finally:
+        live.terminate()
+        live.wait()
+    assert "1 done, 1 skipped" in _sweep(tmp_path, "--policies", "gaussian").stdout
+
+
+def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
+    base = ["table1", "--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1", "--logdir"]
+    base.append(str(tmp_path))
+    assert sweep.main([*base, "--dry-run", "--", "--num-steps", "128", "--no-anneal-lr"]) == 0
+    out = capsys.readouterr().out
+    # Sorted by flag, so that the same arguments in another order name the same runs.
+    assert "ToyTarget-v0__gaussian_no-anneal-lr_num-steps128__s1 --num-steps 128 --no-anneal-lr" in out
+    assert sweep.main([*base, "--sigma-inits", "0.3", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "--sigma-init 0.3" in out and "--exp-name ToyTarget-v0__gaussian_sig0.3__s1" in out
+    for extra, message in [
+        (["--sigma-init", "0.3"], ("--sigma-init after `--` is a setting the sweep sets per run: use "
+                                  "--sigma-inits")),
+        (["--ent-coef", "0.01"], "use --policies"),
+        (["--exp-name", "x"], "the sweep names every run"),
+        (["128"], "cannot name the run for '128'"),
+        (["--wrapper", "a/b"], "cannot name the run for --wrapper 'a/b'"),
+        (["--num-steps", "1", "--num-steps", "2"], "--num-steps is given twice"),
+    ]:  # fmt: skip
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            sweep.main([*base, "--dry-run", "--", *extra])
 
 
 @pytest.mark.skipif(not (ROOT / "ppo_continuous.py").exists(), reason="ppo_continuous.py not written yet")
@@ -175,7 +344,7 @@ def test_real_trainer_run_on_toy_task_then_table(tmp_path):
     first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
     log = next((tmp_path / "logs").glob("*.log")).read_text()
     assert first.returncode == 0, first.stdout + log
-    run_dir = tmp_path / "ToyTarget-v0__sa-tgaussian_T512__s1"
+    run_dir = tmp_path / "ToyTarget-v0__sa-tgaussian_T512_num-steps128__s1"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["global_step"] >= 512
     assert (run_dir / "episodes.csv").exists() and (run_dir / "updates.csv").exists()
@@ -228,27 +397,27 @@ def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, 
     assert "4 runs: 0 already complete, 4 to run with 2 workers" in first.stdout  # the cluster's 2 CPUs
     assert "2 done, 0 skipped, 2 failed" in first.stdout
     for seed in (1, 2):  # the nodes wrote the runs and the logs into the shared --logdir
-        run = tmp_path / f"ToyTarget-v0__gaussian_T512__s{seed}"
+        run = tmp_path / f"ToyTarget-v0__gaussian_T512_num-minibatches4_num-steps128__s{seed}"
         summary = json.loads((run / "summary.json").read_text())
         assert summary["status"] == "complete" and summary["global_step"] == 512
-        failed = f"NoSuchEnv-v0__gaussian_T512__s{seed}"
+        failed = f"NoSuchEnv-v0__gaussian_T512_num-minibatches4_num-steps128__s{seed}"
         failed_log = tmp_path / "logs" / f"{failed}.log"
         assert f"failed: {failed} (exit code 1); log: {failed_log}" in first.stdout
         assert "unknown environment 'NoSuchEnv-v0'" in failed_log.read_text()
     # Resume: an interrupted run is redone, complete ones are skipped.
-    (tmp_path / "ToyTarget-v0__gaussian_T512__s1" / "summary.json").write_text(
+    (tmp_path / "ToyTarget-v0__gaussian_T512_num-minibatches4_num-steps128__s1" / "summary.json").write_text(
         json.dumps({"status": "interrupted", "total_timesteps": 512})
     )
     grid[1] = "ToyTarget-v0"
     second = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, *TINY)
     assert second.returncode == 0, second.stdout + second.stderr
     assert "1 done, 1 skipped, 0 failed" in second.stdout
-    assert _status(tmp_path, "ToyTarget-v0__gaussian_T512__s1") == "complete"
+    assert _status(tmp_path, "ToyTarget-v0__gaussian_T512_num-minibatches4_num-steps128__s1") == "complete"
     # --dry-run lists the runs exactly as the local backend does, without Ray.
-    dry = ["table1", *grid, "--logdir", str(tmp_path), "--total-timesteps", "512", "--dry-run"]
-    assert sweep.main(dry) == 0
+    dry = ["table1", *grid, "--logdir", str(tmp_path), "--dry-run"]
+    assert sweep.main([*dry, *TINY]) == 0
     local = capsys.readouterr().out
-    assert sweep.main([*dry, "--backend", "ray", "--address", "nowhere:1"]) == 0
+    assert sweep.main([*dry, "--backend", "ray", "--address", "nowhere:1", *TINY]) == 0
     assert capsys.readouterr().out == local and "2 runs (2 complete, 0 to run)" in local
 
 
@@ -279,7 +448,7 @@ def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_clust
     out, _ = proc.communicate(timeout=60)
     assert time.time() - t0 < sweep.GRACE_SECONDS  # the trainers took the SIGINT, not the SIGKILL
     assert proc.returncode == 130, out
-    assert "0 done, 0 skipped, 0 failed, 3 interrupted" in out
+    assert "0 done, 0 skipped, 0 failed, 0 diverged, 3 interrupted" in out
     assert (
         sorted(_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in (1, 2)) == ["interrupted"] * 2
     )
