@@ -3,12 +3,13 @@
 A run is any directory holding a summary.json written by ppo_continuous.py; next to it
 episodes.csv (one row per finished episode) and updates.csv (one row per PPO update).
 These files hold everything the table and figures need, so no TensorBoard parsing.
+Whatever cannot be used is reported with its path, never dropped without a word: a
+malformed summary or CSV row, non-finite values, a second copy of one run.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import re
 import warnings
 from collections import defaultdict
@@ -19,7 +20,17 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from variants import D_MIN, SIGMA_INIT, K, Variant, variant_of
+from variants import (
+    ASIDE_DIR,
+    D_MIN,
+    SIGMA_INIT,
+    BadSummary,
+    K,
+    Variant,
+    incomplete_reason,
+    read_summary,
+    variant_of,
+)
 
 # The paper's task order (Table 1, Fig. 5, 7) and the high-dimensional ones (Fig. 8).
 TASK_ORDER = [
@@ -38,20 +49,38 @@ def task_key(task: str):
     return (TASK_ORDER.index(task), "") if task in TASK_ORDER else (len(TASK_ORDER), task)
 
 
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    """Columns as float arrays (empty arrays for a missing or header-only file)."""
-    if not path.exists():
+# Columns where NaN is a value, not damage: the trainer logs NaN explained variance for constant returns.
+MAY_BE_NAN = {"losses/explained_variance"}
+
+
+def _read_csv(path: Path, log=print) -> dict[str, np.ndarray]:
+    """Columns as float arrays ({} for a missing or header-only file, with a warning). A row with a
+    field that is not a number is left out, not its whole column; non-finite values are counted."""
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            rows, bad = [], []
+            for line, row in enumerate(reader, start=2):
+                try:
+                    if None in row or None in row.values():  # more or fewer fields than the header
+                        raise ValueError("wrong number of fields")
+                    rows.append({k: float(v) for k, v in row.items()})
+                except ValueError as e:
+                    bad.append(f"line {line} ({e})")
+            fields = reader.fieldnames or []
+    except OSError as e:
+        log(f"warning: {path}: cannot read ({e.strerror}); the run has no such curves")
         return {}
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    if bad:
+        log(f"warning: {path}: left out {len(bad)} malformed row(s): {', '.join(bad[:5])}")
     if not rows:
+        log(f"warning: {path}: no rows; the run has no such curves")
         return {}
-    out = {}
-    for key in rows[0]:
-        try:
-            out[key] = np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows])
-        except ValueError:  # a text column (none expected); skip it
-            pass
+    out = {key: np.array([r[key] for r in rows]) for key in fields}
+    for key, values in out.items():
+        n = int(np.sum(~np.isfinite(values)))
+        if n and key not in MAY_BE_NAN:
+            log(f"warning: {path}: {n} non-finite value(s) in column {key}")
     return out
 
 
@@ -59,6 +88,7 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
 class Run:
     path: Path
     summary: dict
+    log: object = print  # where the CSV warnings go
     variant: Variant = field(init=False)
 
     def __post_init__(self):
@@ -87,22 +117,39 @@ class Run:
         return np.nan if v is None else float(v)
 
     @property
+    def status(self) -> str:
+        return str(self.summary.get("status"))
+
+    @property
     def complete(self) -> bool:
-        return self.summary.get("status") == "complete"
+        return self.problem is None
+
+    @property
+    def problem(self) -> str | None:
+        """Why the run is not complete (variants.incomplete_reason, as the sweep decides), or None."""
+        return incomplete_reason(self.summary)
+
+    @property
+    def key(self) -> tuple:
+        """What makes two runs copies of one: a second copy of a seed is not another seed."""
+        return self.env, self.variant, self.seed
 
     @cached_property
     def episodes(self) -> dict[str, np.ndarray]:
-        return _read_csv(self.path / "episodes.csv")
+        return _read_csv(self.path / "episodes.csv", self.log)
 
     @cached_property
     def updates(self) -> dict[str, np.ndarray]:
-        return _read_csv(self.path / "updates.csv")
+        return _read_csv(self.path / "updates.csv", self.log)
 
 
 def load_runs(dirs, log=print) -> tuple[list[Run], list[Run]]:
-    """All runs under the given directories (each a run or a tree of runs).
+    """All runs under the given directories (each a run or a tree of runs), but the copies a sweep
+    set aside when it redid them (LOGDIR/aside/).
 
-    Returns (complete, incomplete); runs that cannot be read are reported and left out.
+    Returns (complete, others: diverged, interrupted, failed, ...), each (env, variant, seed) once:
+    of several copies the complete one, else the first path, and the others are named in a warning.
+    Summaries that cannot be read, or lack a setting, are reported with their path and left out.
     """
     found: dict[Path, Run] = {}
     for d in map(Path, dirs):
@@ -110,12 +157,30 @@ def load_runs(dirs, log=print) -> tuple[list[Run], list[Run]]:
             log(f"warning: {d} does not exist")
             continue
         for p in sorted(d.rglob("summary.json")):
+            if ASIDE_DIR in p.relative_to(d).parts[:-1]:
+                continue
             try:
-                found[p.parent.resolve()] = Run(p.parent, json.loads(p.read_text()))
-            except (ValueError, KeyError, OSError) as e:
-                log(f"warning: skipping {p}: {e!r}")
-    runs = list(found.values())
+                found[p.parent.resolve()] = Run(p.parent, read_summary(p.parent), log)
+            except (BadSummary, KeyError) as e:  # KeyError: a policy no method has
+                log(f"warning: skipping {p}: {e}")
+    by_key = group(found.values(), lambda r: r.key)
+    runs = []
+    for copies in by_key.values():
+        copies.sort(key=lambda r: (not r.complete, str(r.path)))
+        runs.append(copies[0])
+        if len(copies) > 1:
+            env, v, seed = copies[0].key
+            log(
+                f"warning: {len(copies)} copies of {env} {v.label} sigma_init {v.sigma_init:g} seed {seed}: "
+                f"using {copies[0].path}, not {', '.join(str(r.path) for r in copies[1:])}"
+            )
     return [r for r in runs if r.complete], [r for r in runs if not r.complete]
+
+
+def left_out_lines(runs: list[Run], most: int = 20) -> list[str]:
+    """One line per run that is not used, with why (its path and the reason), the first `most` of them."""
+    lines = [f"{r.path} ({r.problem})" for r in runs[:most]]
+    return lines + ([f"... and {len(runs) - most} more"] if len(runs) > most else [])
 
 
 def is_main_setting(v: Variant, sigma_init: float = SIGMA_INIT) -> bool:

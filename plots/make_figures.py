@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from plots import analytic, training
-from plots.data import load_runs
+from plots.data import left_out_lines, load_runs
 from variants import SIGMA_INIT
 
 FIGURES = {**analytic.FIGURES, **training.FIGURES}
@@ -26,8 +26,10 @@ def make(names, run_dirs, out: Path, sigma_init: float = SIGMA_INIT, log=print) 
         if not run_dirs:
             log("no run directories given: only the analytic figures (fig1-fig4) can be drawn")
         runs, incomplete = load_runs(run_dirs, log)
-        if incomplete:
-            log(f"left out {len(incomplete)} incomplete run(s)")
+        if incomplete:  # diverged ones included: their curves end where they diverged
+            log(f"left out {len(incomplete)} incomplete run(s):")
+            for line in left_out_lines(incomplete):
+                log(f"  {line}")
     written = {}
     for n in names:
         if n in analytic.FIGURES:

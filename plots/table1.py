@@ -9,6 +9,7 @@ Writes table1.md, table1.csv and table1.tex, one block per sigma_init found:
   methodology), per cell and for the normalised scores of all tasks together;
 - the same tables for final aBAR (no bold or Norm row: lower is not simply better).
 Missing methods, tasks or seeds still give a table; what is missing is listed under it.
+Diverged runs are no scores but are shown: a cell says "(k of n diverged)".
 """
 
 from __future__ import annotations
@@ -27,12 +28,14 @@ from plots.data import (
     group,
     iqm_ci,
     is_main_setting,
+    left_out_lines,
     load_runs,
     mean_se,
     minmax_normalised_means,
     sorted_tasks,
     task_ranges,
 )
+from sweep import parse_list
 from variants import LABELS, TABLE1_LABELS
 
 METRICS = {"final_return": "Final return", "final_abar": "Final aBAR"}
@@ -41,20 +44,27 @@ PM = " ± "
 
 @dataclass
 class Cell:
-    values: np.ndarray  # one per seed
-    seeds: list[int]
+    values: np.ndarray  # one per complete seed
+    seeds: list[int]  # the complete ones
     mean: float
     se: float
     iqm: float
     iqm_low: float
     iqm_high: float
+    diverged: list[int]  # seeds whose runs diverged: no score, but not missing either
+
+    def note(self) -> str:
+        n = len(self.seeds) + len(self.diverged)
+        return f" ({len(self.diverged)} of {n} diverged)" if self.diverged else ""
 
 
 def make_cell(runs: list[Run], metric: str, reps: int) -> Cell:
-    values = np.array([r.final(metric) for r in runs])
+    complete = [r for r in runs if r.complete]
+    values = np.array([r.final(metric) for r in complete])
     mean, se = mean_se(values)
     point, lo, hi = iqm_ci(values, reps=reps)
-    return Cell(values, sorted(r.seed for r in runs), mean, se, point, lo, hi)
+    diverged = sorted(r.seed for r in runs if r.status == "diverged")
+    return Cell(values, sorted(r.seed for r in complete), mean, se, point, lo, hi, diverged)
 
 
 @dataclass
@@ -95,6 +105,8 @@ class Block:
 
 
 def build_blocks(runs: list[Run], metric: str, methods: list[str], reps: int) -> list[Block]:
+    """Blocks from complete runs and diverged ones (counted, not scored); other runs are ignored."""
+    runs = [r for r in runs if r.complete or r.status == "diverged"]
     blocks = []
     for sigma in sorted({r.variant.sigma_init for r in runs}):
         chosen = [r for r in runs if is_main_setting(r.variant, sigma) and r.label in methods]
@@ -131,11 +143,16 @@ def fmt(x: float, metric: str = "final_return") -> str:
 
 
 def fmt_mean_se(c: Cell | None, metric: str) -> str:
-    return "-" if c is None else f"{fmt(c.mean, metric)}{PM}{fmt(c.se, metric)}"
+    if c is None:
+        return "-"
+    return (f"{fmt(c.mean, metric)}{PM}{fmt(c.se, metric)}" if c.seeds else "-") + c.note()
 
 
 def fmt_iqm(c: Cell | None, metric: str) -> str:
-    return "-" if c is None else f"{fmt(c.iqm, metric)} [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
+    if c is None:
+        return "-"
+    scores = f"{fmt(c.iqm, metric)} [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
+    return (scores if c.seeds else "-") + c.note()
 
 
 def fmt_sigma(x: float) -> str:
@@ -207,10 +224,11 @@ def latex(header, rows, bold) -> str:
     return "\n".join(lines)
 
 
-def missing(block: Block) -> list[str]:
-    """What a full table would have that this one lacks: methods, cells and seeds."""
+def missing(block: Block, seeds: list[int] | None = None) -> list[str]:
+    """What a full table would have that this one lacks: methods, cells, seeds (of `seeds`, default:
+    every seed any cell has; a diverged seed is shown, not missing) and final values."""
     notes = []
-    all_seeds = sorted({s for c in block.cells.values() for s in c.seeds})
+    all_seeds = sorted(seeds or {s for c in block.cells.values() for s in c.seeds + c.diverged})
     for m in block.methods:
         if not any((t, m) in block.cells for t in block.tasks):
             notes.append(f"{m}: no runs")
@@ -219,11 +237,18 @@ def missing(block: Block) -> list[str]:
             c = block.cells.get((t, m))
             if c is None:
                 notes.append(f"{t} / {m}: no runs")
-            elif len(c.seeds) < len(all_seeds):
-                lack = sorted(set(all_seeds) - set(c.seeds))
+                continue
+            lack = sorted(set(all_seeds) - set(c.seeds) - set(c.diverged))
+            if lack:
                 notes.append(
-                    f"{t} / {m}: {len(c.seeds)} of {len(all_seeds)} seeds"
+                    f"{t} / {m}: {len(all_seeds) - len(lack)} of {len(all_seeds)} seeds"
                     f" (missing {', '.join(map(str, lack))})"
+                )
+            no_value = [s for s, v in zip(c.seeds, c.values) if not np.isfinite(v)]
+            if no_value:
+                notes.append(
+                    f"{t} / {m}: no {block.metric} from seed(s) {', '.join(map(str, no_value))}"
+                    " (no episode ended in the last 10% of their steps)"
                 )
     return notes
 
@@ -242,6 +267,7 @@ def csv_rows(block: Block, reps: int) -> list[dict]:
                 "method": m,
                 "n": len(c.seeds),
                 "seeds": " ".join(map(str, c.seeds)),
+                "diverged": " ".join(map(str, c.diverged)),
                 "mean": c.mean,
                 "se": c.se,
                 "iqm": c.iqm,
@@ -261,16 +287,19 @@ def csv_rows(block: Block, reps: int) -> list[dict]:
 
 
 def write_tables(
-    runs: list[Run], incomplete: list[Run], out: Path, methods: list[str], reps: int
+    runs: list[Run], incomplete: list[Run], out: Path, methods: list[str], reps: int, seeds=None
 ) -> list[Path]:
+    """incomplete: runs that are not complete; the diverged ones are shown in their cells, the others
+    listed. seeds: the seeds every cell should have (default: all that any cell has)."""
     out.mkdir(parents=True, exist_ok=True)
     md, tex, rows = ["# Table 1\n"], [], []
-    if incomplete:
-        md.append(f"Left out {len(incomplete)} incomplete run(s) (status not complete):")
-        md += [f"- {r.path}" for r in incomplete[:20]] + (["- ..."] if len(incomplete) > 20 else []) + [""]
+    left_out = [r for r in incomplete if r.status != "diverged"]
+    if left_out:
+        md.append(f"Left out {len(left_out)} incomplete run(s):")
+        md += [f"- {line}" for line in left_out_lines(left_out)] + [""]
     any_block = False
     for metric, title in METRICS.items():
-        for b in build_blocks(runs, metric, methods, reps):
+        for b in build_blocks(runs + incomplete, metric, methods, reps):
             any_block = True
             versions = ", ".join(e for t in b.tasks for e in b.envs[t])
             for kind, what in (
@@ -283,7 +312,7 @@ def write_tables(
                     tex += [f"% {title}, {header[0]}: {what}", latex(header, text, bold), ""]
             md.append(f"Tasks: {versions}.\n")
             if metric == "final_return":
-                gaps = missing(b)
+                gaps = missing(b, seeds)
                 md += ["Missing:"] + [f"- {g}" for g in gaps] + [""] if gaps else ["Nothing missing.", ""]
             rows += csv_rows(b, reps)
     if not any_block:
@@ -299,6 +328,7 @@ def write_tables(
         "method",
         "n",
         "seeds",
+        "diverged",
         "mean",
         "se",
         "iqm",
@@ -325,6 +355,9 @@ def main(argv=None) -> int:
     p.add_argument(
         "--tasks", help="comma-separated task names (default: all found but the high-dimensional ones)"
     )
+    p.add_argument(
+        "--seeds", help="the seeds each cell should have, e.g. 1-10 (default: every seed found), for Missing"
+    )
     args = p.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in LABELS]
@@ -332,12 +365,14 @@ def main(argv=None) -> int:
         p.error(f"unknown method(s) {bad}; choose from {', '.join(LABELS)}")
     runs, incomplete = load_runs(args.run_dirs)
     # Table 1 is the MuJoCo tasks; the high-dimensional ones are Fig. 8's.
-    wanted = set(args.tasks.split(",")) if args.tasks else {r.task for r in runs} - HIGHDIM_TASKS
-    dropped = sorted({r.task for r in runs} - wanted)
+    found = {r.task for r in runs + incomplete}
+    wanted = set(args.tasks.split(",")) if args.tasks else found - HIGHDIM_TASKS
+    dropped = sorted(found - wanted)
     if dropped:
         print(f"note: leaving out tasks {', '.join(dropped)} (choose with --tasks)")
-    runs = [r for r in runs if r.task in wanted]
-    paths = write_tables(runs, incomplete, args.out, methods, args.reps)
+    runs, incomplete = ([r for r in rs if r.task in wanted] for rs in (runs, incomplete))
+    seeds = parse_list(args.seeds, int) if args.seeds else None
+    paths = write_tables(runs, incomplete, args.out, methods, args.reps, seeds)
     print(paths[0].read_text())
     print("wrote " + ", ".join(map(str, paths)))
     return 0

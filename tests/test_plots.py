@@ -3,12 +3,13 @@ and every figure and table written from a small synthetic run set."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
 import pytest
 from scipy import stats
-from synthetic_runs import make_run_set
+from synthetic_runs import make_run_set, write_run
 
 from plots import analytic, data, make_figures, table1, training
 from variants import LABELS, METHODS, method_label
@@ -232,3 +233,80 @@ def test_iqm_ci_with_a_single_run_task():
     assert lo <= point <= hi and lo < hi
     # the single-run stratum is constant: with it alone varying nothing, the CI collapses
     assert iqm_ci([np.array([4.0]), np.array([7.0])], reps=500) == (5.5, 5.5, 5.5)
+
+
+# --------------------------------------------------------------------------- damaged and diverged runs
+
+
+def _table(runs_dir, tmp_path, *args):
+    notes = []
+    runs, incomplete = data.load_runs([runs_dir], log=notes.append)
+    out = tmp_path / "out"
+    table1.write_tables(runs, incomplete, out, METHODS6, 100, *args)
+    return notes, (out / "table1.md").read_text(), (out / "table1.csv").read_text()
+
+
+def test_a_second_copy_of_a_run_is_counted_once_and_named(run_set, tmp_path):
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    original = runs_dir / "Hopper-v4__capg__s1"
+    shutil.copytree(original, runs_dir / "old" / original.name)  # a backup copy
+    shutil.copytree(original, runs_dir / "aside" / f"{original.name}.20260101-000000")  # the sweep's
+    notes, md, csv_text = _table(runs_dir, tmp_path)
+    [dup] = [n for n in notes if "copies" in n]
+    backup = runs_dir / "old" / original.name
+    assert f"2 copies of Hopper-v4 CAPG sigma_init 0.5 seed 1: using {original}, not {backup}" in dup
+    assert ",Hopper,Hopper-v4,CAPG,3,1 2 3," in csv_text  # not n = 4, seeds "1 1 2 3"
+    assert "aside" not in " ".join(notes) + md
+
+
+def test_malformed_summaries_are_named_and_left_out(run_set, tmp_path):
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    bad = {
+        "Hopper-v4__capg__s1": "[1, 2]",
+        "Hopper-v4__capg__s2": '{"status": "complete", "total_timesteps": 8192}',
+        "Hopper-v4__capg__s3": "{not json",
+    }
+    for name, text in bad.items():
+        (runs_dir / name / "summary.json").write_text(text)
+    summary = runs_dir / "Hopper-v4__beta__s1" / "summary.json"
+    s = json.loads(summary.read_text())
+    del s["final_return"]
+    summary.write_text(json.dumps(s))
+    notes, md, _ = _table(runs_dir, tmp_path)
+    for name, why in zip(bad, ["holds a list", "lacks (or mistypes) env", "unreadable summary.json"]):
+        assert any(str(runs_dir / name) in n and why in n for n in notes), (name, notes)
+    assert f"{runs_dir / 'Hopper-v4__beta__s1'} (no final_return)" in md  # listed, not a silent gap
+    assert "Hopper / CAPG: no runs" in md and "Hopper / Beta: 2 of 3 seeds (missing 1)" in md
+    figure_notes = []
+    make_figures.make(["fig7"], [runs_dir], tmp_path / "figs", log=figure_notes.append)  # no TypeError
+    assert any("Hopper-v4__beta__s1 (no final_return)" in n for n in figure_notes)
+
+
+def test_diverged_runs_are_shown_in_table1_and_missing_seeds_are_listed(run_set, tmp_path):
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    summary = runs_dir / "HalfCheetah-v4__gaussian__s2" / "summary.json"
+    s = json.loads(summary.read_text())
+    summary.write_text(json.dumps({**s, "status": "diverged", "final_return": None}))
+    _, md, csv_text = _table(runs_dir, tmp_path, [1, 2, 3, 4])
+    row = next(line for line in md.splitlines() if line.startswith("| HalfCheetah |"))
+    assert "(1 of 3 diverged)" in row.split("|")[2]  # the Gaussian column
+    assert ",HalfCheetah,HalfCheetah-v4,Gaussian,2,1 3,2," in csv_text
+    assert "HalfCheetah-v4__gaussian__s2" not in md.split("# Table 1")[1].split("##")[0]  # not "left out"
+    # Asked for seeds 1-4: every cell lacks seed 4, and says so; the diverged seed is not missing.
+    assert "HalfCheetah / Gaussian: 3 of 4 seeds (missing 4)" in md
+    assert "Hopper / CAPG: 3 of 4 seeds (missing 4)" in md
+
+
+def test_malformed_csv_rows_and_non_finite_or_empty_files_are_reported(tmp_path):
+    run = write_run(tmp_path / "r", "Hopper-v4", "gaussian", 1)
+    episodes = run / "episodes.csv"
+    rows = episodes.read_text().splitlines()
+    episodes.write_text("\n".join([*rows[:3], "9000,abc,32,0.1", "9100,nan,32,0.1", *rows[3:]]) + "\n")
+    notes = []
+    [r], _ = data.load_runs([tmp_path], log=notes.append)
+    returns = r.episodes["return"]
+    assert returns.size == len(rows) - 1 + 1  # every good row and the NaN one; the "abc" row alone is out
+    assert any(f"{episodes}: left out 1 malformed row(s): line 4 (could not" in n for n in notes), notes
+    assert any(f"{episodes}: 1 non-finite value(s) in column return" in n for n in notes), notes
+    (run / "updates.csv").write_text("global_step,aBAR_rollout\n")
+    assert r.updates == {} and any(f"{run / 'updates.csv'}: no rows" in n for n in notes)
