@@ -383,8 +383,9 @@ class Interrupted(KeyboardInterrupt):
 
 class StopSignals:
     """SIGINT and SIGTERM (timeout, Slurm, Ray) raise Interrupted, whatever dispositions the process
-    inherited: a background job of a non-interactive shell starts with SIGINT ignored. `hold()` makes
-    later signals wait until the summary is written; leaving the block restores the old handlers."""
+    inherited: a background job of a non-interactive shell starts with SIGINT ignored. After the first
+    signal, or `hold()`, signals wait, so that a second one cannot cut the summary short; leaving the
+    block restores the old handlers."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -398,6 +399,7 @@ class StopSignals:
         if self.holding:
             self.pending = self.pending or signum
         else:
+            self.holding = True
             raise Interrupted(signum)
 
     def hold(self):

@@ -35,6 +35,8 @@ def switched(name: str) -> bool:
 
 
 def interrupted(signum, frame):
+    for s in (signal.SIGINT, signal.SIGTERM):  # one summary, even if a second signal follows
+        signal.signal(s, signal.SIG_IGN)
     write_run(run, status="interrupted", signal=signal.Signals(signum).name, **kw)
     sys.exit(128 + signum)
 

@@ -139,25 +139,29 @@ def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
     assert "0 done, 4 skipped" in third.stdout
 
 
-def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
+def _slow_sweep(logdir, **popen):
+    """A sweep of 3 runs on 2 workers whose fake trainers sleep 60 s, returned with the trainers' pids
+    once both workers' trainers are up."""
     args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
     proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)],
+        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir)],
         env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+        **popen,
     )
-    logs = tmp_path / "logs"
+    logs = Path(logdir) / "logs"
     deadline = time.time() + 30
-    while time.time() < deadline:  # wait until both workers' trainers are up
-        started = [p for p in logs.glob("*.log")] if logs.exists() else []
-        if len(started) == 2 and all("fake trainer" in p.read_text() for p in started):
-            break
+    while time.time() < deadline:
+        started = [p.read_text() for p in logs.glob("*.log")] if logs.exists() else []
+        pids = [int(t.split(" pid ")[1].split()[0]) for t in started if "fake trainer" in t]
+        if len(pids) == 2:
+            return proc, pids
         time.sleep(0.1)
-    else:
-        proc.kill()
-        pytest.fail("the fake trainers never started")
+    proc.kill()
+    pytest.fail("the fake trainers never started")
+
+
+def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
+    proc, _ = _slow_sweep(tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
@@ -251,19 +255,6 @@ def test_one_failing_filesystem_step_fails_only_its_run(tmp_path, monkeypatch):
     assert "Read-only file system" in next(r.detail for r in results if r.status == "failed")
 
 
-def _wait_for_trainers(logdir, n, proc):
-    logs = Path(logdir) / "logs"
-    deadline = time.time() + 30
-    while time.time() < deadline:
-        started = [p.read_text() for p in logs.glob("*.log")] if logs.exists() else []
-        pids = [int(t.split(" pid ")[1].split()[0]) for t in started if "fake trainer" in t]
-        if len(pids) == n:
-            return pids
-        time.sleep(0.1)
-    proc.kill()
-    pytest.fail("the fake trainers never started")
-
-
 def _alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -273,13 +264,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path):
-    args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
-    proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)],
-        env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
-        stdout=subprocess.DEVNULL,
-    )
-    pids = _wait_for_trainers(tmp_path, 2, proc)
+    proc, pids = _slow_sweep(tmp_path, stdout=subprocess.DEVNULL)
     proc.kill()
     proc.wait()
     deadline = time.time() + 10
