@@ -2,7 +2,8 @@
 the trainer does, and writes a complete run in a blink. Environment switches, each a list of seeds:
 FAKE_FAIL_SEEDS="2,3" exits 1 after writing a failed summary, as the trainer on an error;
 FAKE_DIVERGE_SEEDS writes a diverged summary and exits 1, as the trainer on a non-finite update;
-FAKE_SIGTERM_SEEDS sends itself SIGTERM, as a scheduler would. FAKE_SLEEP=N sleeps N s first. SIGINT and SIGTERM write an interrupted summary
+FAKE_SIGTERM_SEEDS sends itself SIGTERM, as a scheduler would. FAKE_SLEEP=N sleeps N s first.
+SIGINT and SIGTERM write an interrupted summary
 and exit 128 + the signal, as the real trainer does."""
 
 import argparse
