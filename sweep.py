@@ -349,7 +349,8 @@ class LocalBackend:
         if status == "diverged":
             return Result(spec, "diverged", log, seconds, f"exit code {rc}, {summary.get('diverged')}")
         if rc != 0:
-            return Result(spec, "failed", log, seconds, f"exit code {rc}")
+            error = summary.get("error")  # the trainer's, when it got as far as writing a summary
+            return Result(spec, "failed", log, seconds, f"exit code {rc}" + (f", {error}" if error else ""))
         return Result(spec, "failed", log, seconds, f"exit code 0 but {why}")
 
     def _start_and_wait(self, spec: RunSpec, log: Path) -> int | None:

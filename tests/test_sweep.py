@@ -117,7 +117,7 @@ def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
     assert first.returncode == 1, first.stdout + first.stderr
     assert "2 done, 0 skipped, 2 failed" in first.stdout
     failed_log = tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2.log"
-    assert f"log: {failed_log}" in first.stdout
+    assert f"(exit code 1, RuntimeError: fake failure); log: {failed_log}" in first.stdout
     assert "fake failure" in failed_log.read_text()
     assert "OMP_NUM_THREADS = 1" in failed_log.read_text()
     # A run left interrupted (e.g. by a power cut) is redone too.
