@@ -32,7 +32,8 @@ def saved(tmp_path_factory):
 
 def copy_run(saved, tmp_path) -> str:
     """A copy of the saved run, for a test to change."""
-    return str(shutil.copytree(saved[1]["run_dir"], tmp_path / "run"))
+    args, summary = saved  # the summary names the run relative to --logdir
+    return str(shutil.copytree(os.path.join(args.logdir, summary["run_dir"]), tmp_path / "run"))
 
 
 def strict_json(path) -> dict:

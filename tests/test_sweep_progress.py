@@ -1,10 +1,10 @@
 """The sweep's progress line: runs done / total, elapsed time, the time left from the done runs' steps/s."""
 
-import json
 import threading
 from pathlib import Path
 
 import sweep
+from synthetic_runs import write_run
 
 
 def spec(seed: int, steps: int = 1000) -> sweep.RunSpec:
@@ -49,9 +49,7 @@ class FakeBackend:
 
 
 def test_run_all_prints_elapsed_time_and_eta_on_a_fake_clock(tmp_path):
-    (tmp_path / spec(1).run_id).mkdir()  # seed 1 is complete already: skipped
-    (tmp_path / spec(1).run_id / "summary.json").write_text(json.dumps({"status": "complete",
-                                                                          "total_timesteps": 1000}))
+    write_run(tmp_path / spec(1).run_id, "ToyTarget-v0", "gaussian", 1, total_timesteps=1000)  # complete: skipped
     backend = FakeBackend(tmp_path, {2: ("failed", 2), 3: ("done", 10), 4: ("done", 30)})
     clock = iter([100.0, 102.0, 112.0, 142.0]).__next__  # the start, then one reading per finished run
     lines = []

@@ -122,9 +122,10 @@ def test_capture_video_records_env_0_on_cleanrls_schedule(tmp_path, no_mujoco_gl
     assert sorted(p.name for p in videos.iterdir()) == sorted(f"rl-video-episode-{e}.mp4" for e in expected)
     with open(tmp_path / "video" / "episodes.csv") as f:
         first_length = int(f.readlines()[1].split(",")[2])
-    reader = imageio.get_reader(videos / "rl-video-episode-0.mp4", "ffmpeg")
-    assert reader.count_frames() == first_length + 1  # the reset's frame and one per step
-    frame = reader.get_data(0)
+    with imageio.get_reader(videos / "rl-video-episode-0.mp4", "ffmpeg") as reader:  # closes ffmpeg's pipe
+        n_frames = reader.count_frames()
+        frame = reader.get_data(0)
+    assert n_frames == first_length + 1  # the reset's frame and one per step
     assert frame.shape == (480, 480, 3) and frame.std() > 0  # a rendered scene, not a blank frame
 
 
