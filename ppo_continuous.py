@@ -22,11 +22,7 @@ Either way every env has its own normalisation statistics, as in CleanRL, and re
 ends its episode.
 """
 
-import argparse
-import ast
 import csv
-import inspect
-import itertools
 import json
 import os
 import random
@@ -34,35 +30,51 @@ import signal
 import sys
 import threading
 import time
-import typing
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+import tyro
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
 
 from envs import ConfigError, at_bound, make_env, make_envs
-from policies import make_head
+from policies import HEADS, make_head
 from variants import lock_run_dir
+
+
+def _int(text: str) -> int:
+    """An int flag that also takes '1e6'."""
+    value = float(text)
+    if not value.is_integer():
+        raise ValueError(f"expected an integer, got {text}")
+    return int(value)
+
+
+# An int on the command line that also takes 1e6, as a float-typed flag would.
+Int = Annotated[int, tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="INT", instance_from_str=lambda args: _int(args[0]),
+    is_instance=lambda value: isinstance(value, int), str_from_instance=lambda value: [str(value)],
+)]  # fmt: skip
 
 
 @dataclass
 class Args:
     exp_name: str = ""
     """the run directory's name under --logdir (default: env__policy__seed__time); sweeps name runs"""
-    seed: int = 1
+    seed: Int = 1
     """seed of the experiment"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True` (as CleanRL; this trainer runs on CPU)"""
-    torch_threads: int = 1
+    torch_threads: Int = 1
     """torch intra-op threads; 1 is fastest at these sizes (2 made CleanRL's update 10x slower here)"""
     logdir: str = "runs"
     """directory under which each run gets its own directory"""
     save_model: bool = False
     """whether to save the agent's state_dict (and the observation statistics) in the run directory"""
-    eval_episodes: int = 0
+    eval_episodes: Int = 0
     """number of deterministic evaluation episodes (the head's deterministic action) after training"""
     track: bool = False
     """log the run to Weights & Biases: its flags, name and TensorBoard scalars (also WANDB_MODE=offline)"""
@@ -76,23 +88,22 @@ class Args:
     # Algorithm specific arguments
     env: str = "HalfCheetah-v4"
     """the id of the gymnasium environment (bounded Box action space)"""
-    policy: str = "gaussian"
-    """the policy head: gaussian, capg, beta, logit, tgaussian, sa-tgaussian or gbounds"""
+    policy: Annotated[str, tyro.conf.arg(help=f"the policy head: {', '.join(HEADS)}")] = "gaussian"
     sigma_init: float = 0.5
     """initial scale of the policy distribution (the paper's 0.5; CleanRL's is 1.0)"""
     k: float = 2.0
     """exponent k of the scale discount of sa-tgaussian (eq. 8)"""
     d_min: float = 0.01
     """discount at the bounds d_min of sa-tgaussian (eq. 8)"""
-    total_timesteps: int = 1000000
+    total_timesteps: Int = 1000000
     """total timesteps of the experiments"""
     learning_rate: float = 3e-4
     """the learning rate of the optimizer"""
-    num_envs: int = 1
+    num_envs: Int = 1
     """the number of parallel game environments"""
     env_backend: str = "gym"
     """how the envs are stepped: gym (in this process, one after another) or envpool (C++ threads)"""
-    num_steps: int = 2048
+    num_steps: Int = 2048
     """the number of steps to run in each environment per policy rollout"""
     anneal_lr: bool = True
     """Toggle learning rate annealing for policy and value networks"""
@@ -100,9 +111,9 @@ class Args:
     """the discount factor gamma"""
     gae_lambda: float = 0.95
     """the lambda for the general advantage estimation"""
-    num_minibatches: int = 32
+    num_minibatches: Int = 32
     """the number of mini-batches"""
-    update_epochs: int = 10
+    update_epochs: Int = 10
     """the K epochs to update the policy"""
     norm_adv: bool = True
     """Toggles advantages normalization"""
@@ -120,36 +131,10 @@ class Args:
     """the target KL divergence threshold"""
 
 
-def _field_docs(cls) -> dict:
-    """The one-line docstring under each dataclass field, for --help."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {
-        a.target.id: b.value.value
-        for a, b in itertools.pairwise(body)
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
-    }
-
-
-def _int(text: str) -> int:
-    """An int flag that also takes '1e6'."""
-    value = float(text)
-    if not value.is_integer():
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text}")
-    return int(value)
-
-
 def parse_args(argv=None) -> Args:
-    """CLI flags from the dataclass fields, named as CleanRL's (--total-timesteps, --no-anneal-lr)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    docs = _field_docs(Args)
-    for f, kind in typing.get_type_hints(Args).items():
-        flag, default = "--" + f.replace("_", "-"), getattr(Args, f)
-        if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=docs[f])
-        else:
-            kind = {int: _int, float | None: float}.get(kind, kind)
-            parser.add_argument(flag, type=kind, default=default, help=f"{docs[f]} (default: {default})")
-    return Args(**vars(parser.parse_args(argv)))
+    """CLI flags from the dataclass fields and their docstrings (tyro, as CleanRL's), named as CleanRL's:
+    --total-timesteps, --no-anneal-lr."""
+    return tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
 
 
 def check_args(args: Args) -> None:

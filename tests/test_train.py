@@ -7,6 +7,7 @@ error path.
 """
 
 import contextlib
+import dataclasses
 import csv
 import errno
 import importlib.util
@@ -701,3 +702,13 @@ def test_entropy_bonus_reaches_the_gradient(tmp_path):
     plain, bonus = run(tmp_path, **kw), run(tmp_path, ent_coef=0.5, **kw)
     scale = [read_csv(s["path"], "updates.csv")[-1]["scale"] for s in (plain, bonus)]
     assert scale[0] < 0.5 < scale[1], scale
+
+
+def test_help_lists_every_flag_with_its_docstring_and_the_registered_heads():
+    """--help comes from the dataclass (tyro): each field's flag and the first words of its docstring."""
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--help"], capture_output=True,
+                         text=True, env={**os.environ, "COLUMNS": "200"}, check=True).stdout
+    for field in dataclasses.fields(pc.Args):
+        assert "--" + field.name.replace("_", "-") in out, field.name
+    assert "total timesteps of the experiments" in out
+    assert "the policy head: " + ", ".join(HEADS) in out
