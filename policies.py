@@ -27,7 +27,7 @@ from torch.autograd.function import once_differentiable
 from torch.distributions import Beta, Distribution, Normal
 
 from array_ops import TorchOps, ops, stacked
-from scale_adjust import check_discount_args, discount_slope, discount_value
+from scale_adjust import D_MIN, K, check_discount_args, discount_slope, discount_value
 from truncated_normal import (
     TruncatedNormal,
     entropy_std,
@@ -628,7 +628,7 @@ class SATGaussianHead(TGaussianHead):
     color = "#08306b"
     takes_k_dmin = True
 
-    def __init__(self, act_dim, sigma_init=0.5, k=2.0, d_min=0.01):
+    def __init__(self, act_dim, sigma_init=0.5, k=K, d_min=D_MIN):
         check_discount_args(k, d_min)
         super().__init__(act_dim, sigma_init)
         self.adjust = (float(k), float(d_min))
@@ -656,8 +656,7 @@ class GBoundsHead(GaussianHead):
         return 2 * torch.sqrt(q * (1 - q))
 
 
-def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = 2.0,
-              d_min: float = 0.01) -> Head:
+def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = K, d_min: float = D_MIN) -> Head:
     """Build a head by name (see HEADS); ValueError listing the names for an unknown one.
     k and d_min are eq. 8's and only the scale-adjusted head takes them."""
     if name not in HEADS:

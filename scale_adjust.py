@@ -14,7 +14,11 @@ from torch.autograd.function import once_differentiable
 
 from array_ops import ops
 
-__all__ = ["discount", "discount_value", "discount_slope", "check_discount_args"]
+__all__ = ["D_MIN", "K", "check_discount_args", "discount", "discount_slope", "discount_value"]
+
+# The paper's eq. 8 settings (Experimental Setup): every default of k and d_min in the project is these.
+K = 2.0
+D_MIN = 0.01
 
 
 def check_discount_args(k: float, d_min: float) -> None:
@@ -68,8 +72,8 @@ def discount(
     mu: torch.Tensor,
     low: float | torch.Tensor = -1.0,
     high: float | torch.Tensor = 1.0,
-    k: float = 2.0,
-    d_min: float = 0.01,
+    k: float = K,
+    d_min: float = D_MIN,
 ) -> torch.Tensor:
     """Scale discount d(mu; l, u) of eq. 8, so that sigma' = sigma * d (eq. 7).
 

@@ -25,12 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from policies import HEADS
+from scale_adjust import D_MIN, K
 
 # Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5,
 # SA-TGaussian k = 2, d_min = 0.01, entropy coefficient 0 as in CleanRL.
 SIGMA_INIT = 0.5
-K = 2.0
-D_MIN = 0.01
 ENT_COEF = 0.0
 GENTMAX_ENT_COEF = 0.01
 

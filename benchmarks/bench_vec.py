@@ -12,9 +12,9 @@ stack (normalisation, aBAR), at 1 and 8 envs, the figures the default backend wa
 
 Part 2, the trainer at the issue's config, 8 envs x 256 steps, with CleanRL's settings otherwise (the
 gaussian head, sigma_init 1.0, 32 minibatches, 10 epochs), for each backend, and CleanRL's own script at
-the same config in the same run. That script takes only total_timesteps on its command line, so its
-num_envs and num_steps defaults are set in a temporary copy; its algorithm is untouched. Without it the
-ratio is to the issue's 4,400 steps/s, measured on another day and under another load.
+the same config in the same run (--cleanrl PATH, or $CLEANRL_SCRIPT; fetch vwxyzjn/cleanrl for it). That
+script takes only total_timesteps on its command line, so its num_envs and num_steps defaults are set in a
+temporary copy; its algorithm is untouched. Without it, CleanRL is not run and no ratio to it is printed.
 
 Figures from a loaded machine move together with the load: compare only ratios from the same run.
 """
@@ -39,30 +39,24 @@ import envs as envlib
 import ppo_continuous as pc
 
 ENV = "HalfCheetah-v4"
-# Raw HalfCheetah-v4 steps/s that the issue measured on this machine kind (2 cores), and CleanRL's
-# training steps/s at 8 envs x 256 steps.
-ISSUE = {"one env": 26_000, "SyncVectorEnv, bare": 23_000, "envpool 1": 7_000, "envpool 8": 27_000,
-         "envpool 32": 43_000, "AsyncVectorEnv of 2 workers": 5_000}  # fmt: skip
-ISSUE_CLEANRL_SPS = 4_400
-CLEANRL_SCRIPT = "/tmp/cleanrl/ppo_continuous_action.py"
 
 
 def env_loops(env_steps: int) -> list:
-    """(label, envs, env steps/s, the issue's figure or None) of every env-only loop."""
+    """(label, envs, env steps/s) of every env-only loop."""
     rows = []
 
-    def add(label, num_envs, envs, issue=None):
+    def add(label, num_envs, envs):
         vector = hasattr(envs, "single_action_space")  # a vector env resets its envs itself
         shape = (num_envs,) + envs.single_action_space.shape if vector else envs.action_space.shape
         with warnings.catch_warnings():  # envpool warns that reset(seed=) cannot reseed it
             warnings.simplefilter("ignore")
             sps = env_loop_sps(envs, max(env_steps // num_envs, 100), shape, vector)
-        rows.append((label, num_envs, sps * num_envs, issue))
+        rows.append((label, num_envs, sps * num_envs))
         envs.close()
 
-    add("one env (gym.make)", 1, envlib.make_raw_env(ENV), ISSUE["one env"])
+    add("one env (gym.make)", 1, envlib.make_raw_env(ENV))
     bare = [lambda: envlib.make_raw_env(ENV)] * 8
-    add("SyncVectorEnv, bare envs", 8, gym.vector.SyncVectorEnv(bare), ISSUE["SyncVectorEnv, bare"])
+    add("SyncVectorEnv, bare envs", 8, gym.vector.SyncVectorEnv(bare))
     for n in (1, 8):
         wrapped = [envlib.make_env(ENV, 0.99)] * n
         same_step = gym.vector.AutoresetMode.SAME_STEP
@@ -76,7 +70,7 @@ def env_loops(env_steps: int) -> list:
         return rows
     for n in (1, 8, 32):
         pool = envpool.make(ENV, env_type="gymnasium", num_envs=n, seed=0)
-        add("envpool (sync), bare envs", n, pool, ISSUE[f"envpool {n}"])
+        add("envpool (sync), bare envs", n, pool)
     for n in (8, 32):
         add("EnvPoolVectorEnv (--env-backend envpool)", n, envlib.make_envs(ENV, n, 0.99, "envpool"))
     return rows
@@ -105,8 +99,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-steps", type=int, default=16_000, help="env steps of each env-only loop")
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of 8 x 256 steps")
-    parser.add_argument("--cleanrl", default=CLEANRL_SCRIPT if os.path.exists(CLEANRL_SCRIPT) else None,
-                        help=f"CleanRL's ppo_continuous_action.py (default: {CLEANRL_SCRIPT} if it exists)")  # fmt: skip
+    parser.add_argument("--cleanrl", default=os.environ.get("CLEANRL_SCRIPT"),
+                        help="CleanRL's ppo_continuous_action.py (default: $CLEANRL_SCRIPT; none: not run)")
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -128,28 +122,21 @@ def main():
     print(f"\n{ENV}; load average {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
           f"(2 = both cores busy elsewhere)\n")  # fmt: skip
     one_env = rows[0][2]
-    print("| env-only loop | envs | steps/s | vs one env | issue's figure (another load) |")
-    print("|---|---:|---:|---:|---:|")
-    for label, n, sps, issue in rows:
-        print(f"| {label} | {n} | {sps:,.0f} | {sps / one_env:.2f}x | {f'{issue:,}' if issue else ''} |")
-    print(f"| AsyncVectorEnv, 2 workers (not run) | | | | {ISSUE['AsyncVectorEnv of 2 workers']:,} |")
+    print("| env-only loop | envs | steps/s | vs one env |")
+    print("|---|---:|---:|---:|")
+    for label, n, sps in rows:
+        print(f"| {label} | {n} | {sps:,.0f} | {sps / one_env:.2f}x |")
 
     print(
         f"\ntrainer at {num_envs} envs x {num_steps} steps, CleanRL's settings, {opts.iterations} iterations:\n"
     )
-    print("| run | steps/s | vs CleanRL, this run | vs the issue's CleanRL 4,400 |")
-    print("|---|---:|---:|---:|")
+    print("| run | steps/s | vs CleanRL, this run |")
+    print("|---|---:|---:|")
     if cleanrl:
-        print(f"| CleanRL ppo_continuous_action.py (SyncVectorEnv) | {cleanrl:,} | 1.00x | "
-              f"{cleanrl / ISSUE_CLEANRL_SPS:.2f}x |")  # fmt: skip
+        print(f"| CleanRL ppo_continuous_action.py (SyncVectorEnv) | {cleanrl:,} | 1.00x |")
     for backend, sps in trainer.items():
-        same_run = f"{sps / cleanrl:.2f}x" if cleanrl else "not run"
-        print(f"| ppo_continuous.py --env-backend {backend} | {sps:,} | {same_run} | "
-              f"{sps / ISSUE_CLEANRL_SPS:.2f}x |")  # fmt: skip
-    if not cleanrl:
-        print(f"\nCleanRL was not run (no --cleanrl script): its figure is the issue's {ISSUE_CLEANRL_SPS:,}, "
-              "not re-measured")  # fmt: skip
-
+        print(f"| ppo_continuous.py --env-backend {backend} | {sps:,} | "
+              f"{f'{sps / cleanrl:.2f}x' if cleanrl else 'CleanRL not run'} |")  # fmt: skip
 
 if __name__ == "__main__":
     main()

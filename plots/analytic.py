@@ -13,11 +13,11 @@ from torch.distributions import Normal
 
 from plots import style
 from truncated_normal import TruncatedNormal
-from scale_adjust import discount
+from envs import ABAR_THRESHOLD
+from scale_adjust import D_MIN, K, discount
 
 LOW, HIGH = -1.0, 1.0  # the paper rescales every task's actions to (-1, 1)
 SIGMA = 0.5  # the paper's sigma_init, used in Fig. 1
-BAR_THRESHOLD = 0.99  # aBAR counts |a| > 0.99 as a boundary action
 
 
 def _t(x) -> torch.Tensor:
@@ -32,7 +32,7 @@ def truncated(mu: float, sigma: float) -> TruncatedNormal:
     return TruncatedNormal(_t(mu), _t(sigma), _t(LOW), _t(HIGH))
 
 
-def d_of(mu, k: float = 2.0, d_min: float = 0.01) -> np.ndarray:
+def d_of(mu, k: float = K, d_min: float = D_MIN) -> np.ndarray:
     """Eq. 8's scale discount d(mu) on [-1, 1]."""
     return discount(_t(mu), LOW, HIGH, k, d_min).numpy()
 
@@ -65,7 +65,7 @@ def action_histogram(dist, bins: int = 20) -> dict:
 
 def boundary_rate(dist) -> float:
     """P(|action| > 0.99): the boundary action rate aBAR measures, of one action dim."""
-    lo, hi = dist.cdf(_t([-BAR_THRESHOLD, BAR_THRESHOLD])).numpy()
+    lo, hi = dist.cdf(_t([-ABAR_THRESHOLD, ABAR_THRESHOLD])).numpy()
     return float(lo + 1.0 - hi)  # for the Gaussian the clipped tails are included
 
 
@@ -93,7 +93,7 @@ def fig1_data(sigma: float = SIGMA, bins: int = 20) -> list[dict]:
 
 
 def fig2_data(
-    mu_gauss: float = 3.0, mu_trunc: float = 0.95, sigma: float = SIGMA, k: float = 2.0, d_min: float = 0.01
+    mu_gauss: float = 3.0, mu_trunc: float = 0.95, sigma: float = SIGMA, k: float = K, d_min: float = D_MIN
 ) -> dict:
     """A Gaussian located beyond the bound (mu = 3, as a trained HalfCheetah policy's
     |mu| reaches 3-5) against truncated ones, whose location tanh keeps inside."""
@@ -140,7 +140,7 @@ def fig3_data(ks=(1, 2, 3, 4), d_mins=(0.001, 0.01, 0.1, 0.5, 2.0)) -> dict:
 
 
 def fig4_data(
-    mus=(-0.9, -0.5, 0.0, 0.5, 0.9), sigma: float = SIGMA, k: float = 2.0, d_min: float = 0.01
+    mus=(-0.9, -0.5, 0.0, 0.5, 0.9), sigma: float = SIGMA, k: float = K, d_min: float = D_MIN
 ) -> dict:
     """Plain vs scale-adjusted truncated Gaussian at five locations, same sigma."""
     x = np.linspace(LOW, HIGH, 401)

@@ -57,12 +57,11 @@ def test_properties():
 
 
 def test_odd_k_is_symmetric_unlike_eq8_as_printed():
-    """Eq. 8 with (mu - c)^k would give d > 1 for mu < c when k is odd."""
+    """Eq. 8 with (mu - c)^k, as printed, gives d = (1 + 0.125)^(1/3) 0.99 + 0.01 > 1 at mu = -0.5 for k = 3;
+    with |mu - c| it is symmetric and below 1."""
     mu = torch.tensor([-0.5, 0.5], dtype=torch.float64)
     d = discount(mu, k=3.0)
     assert d[0] == pytest.approx(d[1]) and d.max() < 1
-    printed = ((1 - (-0.5) ** 3) ** (1 / 3)) * 0.99 + 0.01
-    assert printed > 1  # the literal formula's defect, which the absolute value fixes
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
