@@ -162,6 +162,8 @@ class Head(nn.Module):
             return lambda out, rng=None, noise=None: self.sample(
                 torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)).numpy()
         log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
+        if log_std is not None and self.sample_in_float64:
+            log_std = log_std.astype(np.float64)  # once, not per step
         normal, act_dim = self.noise == "normal", self.act_dim
 
         def draw(out, rng=None, noise=None):
@@ -518,9 +520,10 @@ class _TanhTruncated(torch.autograd.Function):
     def forward(ctx, out, log_std, x, adjust, entropy):
         numpy = out.device.type == "cpu" and _TanhTruncated.numpy_on_cpu
         ctx.dtypes = (out.dtype, log_std.dtype)
-        out, log_std, x = (None if t is None else t.detach().double() for t in (out, log_std, x))
-        if numpy:
-            out, log_std, x = (None if t is None else t.numpy() for t in (out, log_std, x))
+        if numpy:  # numpy's casts cost a third of torch's
+            out, log_std, x = (None if t is None else t.detach().numpy().astype(np.float64) for t in (out, log_std, x))
+        else:
+            out, log_std, x = (None if t is None else t.detach().double() for t in (out, log_std, x))
         xp = ops(out)
         params = _tanh_truncated_params(out, log_std, adjust)
         s, _, sn, _, _, _, sigma = params
@@ -535,15 +538,15 @@ class _TanhTruncated(torch.autograd.Function):
         ctx.numpy, ctx.entropy, ctx.adjust = numpy, entropy, adjust
         ctx.saved = (params, parts)  # not tensors: as attributes
         value = value.sum(-1)
-        return (torch.from_numpy(value) if numpy else value).to(ctx.dtypes[0])
+        if numpy:
+            value = torch.from_numpy(value.astype(np.float32 if ctx.dtypes[0] == torch.float32 else np.float64))
+        return value.to(ctx.dtypes[0])
 
     @staticmethod
     @once_differentiable  # the derivatives are closed forms, without a graph of their own
     def backward(ctx, grad):
         params, parts = ctx.saved
-        grad = grad.detach().double()
-        if ctx.numpy:
-            grad = grad.numpy()
+        grad = grad.detach().numpy().astype(np.float64) if ctx.numpy else grad.detach().double()
         grad = grad[..., None]
         if ctx.entropy:
             g_mu, g_sigma = grad * parts[0], grad * parts[1]
@@ -551,7 +554,8 @@ class _TanhTruncated(torch.autograd.Function):
             g_mu, g_sigma, _ = log_prob_grads_std(grad, *parts)
         g_out, g_log_std = _tanh_truncated_chain(params, ctx.adjust, g_mu, g_sigma)
         if ctx.numpy:
-            g_out, g_log_std = torch.from_numpy(g_out), torch.from_numpy(g_log_std)
+            g_out, g_log_std = (torch.from_numpy(g.astype(np.float32 if t == torch.float32 else np.float64))
+                                for g, t in zip((g_out, g_log_std), ctx.dtypes))
         return g_out.to(ctx.dtypes[0]), g_log_std.to(ctx.dtypes[1]), None, None, None
 
 

@@ -51,7 +51,7 @@ def discount_value(q, k: float, d_min: float, r=None):
         r = xp.clamp_min(1 - q, 0.0) if r is None else r
         y = xp.where(q < 0.5, near, 1 - r**k)
     y = xp.clamp_min(y, 0.0)
-    return y ** (1 / k) * (1 - d_min) + d_min, y
+    return (xp.sqrt(y) if k == 2 else y ** (1 / k)) * (1 - d_min) + d_min, y
 
 
 def discount_slope(q, y, k: float, d_min: float, r=None):
