@@ -14,7 +14,7 @@ import numpy as np
 import scipy.special
 import torch
 
-__all__ = ["TorchOps", "NumpyOps", "ops", "stacked"]
+__all__ = ["NumpyOps", "TorchOps", "ops", "stacked"]
 
 _CACHE: dict = {}  # constants by value, dtype, device and shape, built on first use
 
@@ -23,8 +23,13 @@ class TorchOps:
     erf, erfc, ndtri = torch.special.erf, torch.special.erfc, torch.special.ndtri
     log, exp, tanh, sqrt, sign = torch.log, torch.exp, torch.tanh, torch.sqrt, torch.sign
     log1p, expm1, expit, abs = torch.log1p, torch.expm1, torch.sigmoid, torch.abs
-    reciprocal, where, minimum, copysign, addcmul = (torch.reciprocal, torch.where, torch.minimum,
-                                                     torch.copysign, torch.addcmul)
+    reciprocal, where, minimum, copysign, addcmul = (
+        torch.reciprocal,
+        torch.where,
+        torch.minimum,
+        torch.copysign,
+        torch.addcmul,
+    )
 
     @staticmethod
     def clamp_min(x, value):
@@ -65,8 +70,11 @@ class TorchOps:
 
     @staticmethod
     def stack(values, like):
-        return torch.stack(torch.broadcast_tensors(
-            *(torch.as_tensor(v, dtype=like.dtype, device=like.device) for v in values)))
+        return torch.stack(
+            torch.broadcast_tensors(
+                *(torch.as_tensor(v, dtype=like.dtype, device=like.device) for v in values)
+            )
+        )
 
 
 class NumpyOps:

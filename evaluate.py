@@ -85,8 +85,10 @@ def load_settings(run_dir: str):
                           "ppo_continuous.py (those are --logdir/<run>)")  # fmt: skip
     for name in (MODEL_FILE, OBS_RMS_FILE):
         if not os.path.exists(os.path.join(run_dir, name)):
-            raise ConfigError(f"{run_dir} has no {name}: evaluate.py needs a run trained with --save-model "
-                              f"(which writes {MODEL_FILE} and {OBS_RMS_FILE}); retrain it with --save-model")
+            raise ConfigError(
+                f"{run_dir} has no {name}: evaluate.py needs a run trained with --save-model "
+                f"(which writes {MODEL_FILE} and {OBS_RMS_FILE}); retrain it with --save-model"
+            )
     names = {f.name for f in dataclasses.fields(pc.Args)}
     return pc.Args(**{key: value for key, value in settings.items() if key in names})
 
@@ -141,11 +143,17 @@ def main(argv=None) -> None:
     add = parser.add_argument
     add("run_dir", metavar="RUN_DIR", help="a run directory, --logdir/<run>, saved with --save-model")
     add("--episodes", type=int, default=10, help="number of episodes (default: 10)")
-    add("--stochastic", action="store_true",
-        help="sample actions from the head, as in training (default: its deterministic action)")
+    add(
+        "--stochastic",
+        action="store_true",
+        help="sample actions from the head, as in training (default: its deterministic action)",
+    )
     add("--capture-video", action="store_true", help="record each episode: RUN_DIR/videos/eval-episode-N.mp4")
-    add("--seed", type=int,
-        help="seed of the first episode (default: the run's seed + 10000, the trainer's --eval-episodes)")
+    add(
+        "--seed",
+        type=int,
+        help="seed of the first episode (default: the run's seed + 10000, the trainer's --eval-episodes)",
+    )
     opts = parser.parse_args(argv)
     try:
         r = evaluate_run(opts.run_dir, opts.episodes, opts.stochastic, opts.capture_video, opts.seed)

@@ -22,7 +22,7 @@ import math
 import numpy as np
 import scipy.special
 import torch
-import torch.nn as nn
+from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.distributions import Beta, Distribution, Normal
 
@@ -39,16 +39,16 @@ from truncated_normal import (
 )
 
 __all__ = [
-    "TruncatedNormal",
-    "Head",
-    "GaussianHead",
-    "CAPGHead",
-    "BetaHead",
-    "LogitHead",
-    "TGaussianHead",
-    "SATGaussianHead",
-    "GBoundsHead",
     "HEADS",
+    "BetaHead",
+    "CAPGHead",
+    "GBoundsHead",
+    "GaussianHead",
+    "Head",
+    "LogitHead",
+    "SATGaussianHead",
+    "TGaussianHead",
+    "TruncatedNormal",
     "make_head",
 ]
 
@@ -84,7 +84,7 @@ def _clipped_normal_std(loc, scale):
     z = (1 - p_lo - p_hi).clamp(min=0)
     m_in, v_in = tn.mean, tn.variance
     mean = p_hi - p_lo + z * m_in
-    var = (p_lo * (1 + mean) ** 2 + p_hi * (1 - mean) ** 2 + z * (v_in + (m_in - mean) ** 2))
+    var = p_lo * (1 + mean) ** 2 + p_hi * (1 - mean) ** 2 + z * (v_in + (m_in - mean) ** 2)
     return var.clamp(min=0).sqrt().to(loc.dtype)
 
 
@@ -144,8 +144,11 @@ class Head(nn.Module):
         standard normal or uniform as `noise` says) is drawn with torch's generator if not given."""
         if noise is None:
             shape = out.shape[:-1] + (self.act_dim,)
-            noise = (torch.randn(shape, dtype=out.dtype, device=out.device) if self.noise == "normal"
-                     else torch.rand(shape, dtype=torch.float64, device=out.device))
+            noise = (
+                torch.randn(shape, dtype=out.dtype, device=out.device)
+                if self.noise == "normal"
+                else torch.rand(shape, dtype=torch.float64, device=out.device)
+            )
         x = self._draw(out, self._log_std(), noise)
         return x.to(out.dtype)
 
@@ -160,7 +163,8 @@ class Head(nn.Module):
         """
         if type(self).transform is Head.transform:  # a head with only sample(): its own draw, in torch
             return lambda out, rng=None, noise=None: self.sample(
-                torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)).numpy()
+                torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)
+            ).numpy()
         log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
         if log_std is not None and self.sample_in_float64:
             log_std = log_std.astype(np.float64)  # once, not per step
@@ -319,15 +323,16 @@ class BetaHead(Head):
         if sigma_init >= 1 / math.sqrt(3):
             raise ValueError(
                 f"the beta head needs sigma_init < 1/sqrt(3) = {1 / math.sqrt(3):.4f}: with "
-                f"alpha, beta >= 1 its std on [-1, 1] cannot reach {sigma_init} (use e.g. 0.5)")
+                f"alpha, beta >= 1 its std on [-1, 1] cannot reach {sigma_init} (use e.g. 0.5)"
+            )
         self.n_outputs = 2 * act_dim
-        a0 = (1 / sigma_init ** 2 - 1) / 2
+        a0 = (1 / sigma_init**2 - 1) / 2
         self.offset = math.log(math.expm1(a0 - 1))  # softplus^-1(a0 - 1)
 
     def params(self, out, log_std=None):
         xp = ops(out)
         conc = xp.softplus(out + self.offset) + 1
-        return conc[..., : self.act_dim], conc[..., self.act_dim:]
+        return conc[..., : self.act_dim], conc[..., self.act_dim :]
 
     def transform(self, params, u):
         if isinstance(u, torch.Tensor):
@@ -337,8 +342,11 @@ class BetaHead(Head):
         # the quantile on u's side of the median, taken from whichever tail keeps its digits:
         # 1 - Y ~ Beta(beta, alpha), so logit(Y_u) = -logit of that distribution's (1 - u)-quantile
         lower = u < 0.5
-        q = scipy.special.betaincinv(np.where(lower, a, b), np.where(lower, b, a),
-                                     np.maximum(np.minimum(u, 1 - u), np.finfo(u.dtype).tiny))
+        q = scipy.special.betaincinv(
+            np.where(lower, a, b),
+            np.where(lower, b, a),
+            np.maximum(np.minimum(u, 1 - u), np.finfo(u.dtype).tiny),
+        )
         z = np.log(q) - np.log1p(-q)
         return np.where(lower, z, -z)
 
@@ -441,8 +449,10 @@ def _logit_moments(out, log_std, log_jac=True, std=True):
         t = torch.as_tensor(_FOLD_X)
         z_p, z_m = (t - mu[..., None]) / s[..., None], (t + mu[..., None]) / s[..., None]
         # the normal density at +t and at -t, times the rule's weights
-        w_p, w_m = (torch.as_tensor(_FOLD_W / math.sqrt(2 * math.pi)) * torch.exp(-z * z / 2) / s[..., None]
-                    for z in (z_p, z_m))
+        w_p, w_m = (
+            torch.as_tensor(_FOLD_W / math.sqrt(2 * math.pi)) * torch.exp(-z * z / 2) / s[..., None]
+            for z in (z_p, z_m)
+        )
         r = mu / s
         if log_jac:  # log(1 - tanh^2) = 2 log 2 - 2|x| - 2 softplus(-2|x|), with E|x| closed form
             e_abs = s * math.sqrt(2 / math.pi) * torch.exp(-r * r / 2) + mu * torch.erf(r / _SQRT2)
@@ -490,7 +500,7 @@ def _tanh_truncated_chain(params, adjust, g_mu, g_sigma):
     """Derivatives w.r.t. (g, log_std) from those w.r.t. (mu, sigma') (summed over the batch for
     log_std): d mu / d g = 1 - mu^2 = n (2 - n), and for eq. 8 d d / d g = dd/dq * dn/dg with
     dn/dg = -s n (2 - n); every factor is formed from n, so nothing rounds to 0 at saturation."""
-    s, n, _, sigma0, d, y, sigma = params
+    s, n, _, sigma0, d, y, _ = params
     xp = ops(n)
     sech2 = n * (2 - n)
     g_sigma0 = g_sigma
@@ -521,7 +531,9 @@ class _TanhTruncated(torch.autograd.Function):
         numpy = out.device.type == "cpu" and _TanhTruncated.numpy_on_cpu
         ctx.dtypes = (out.dtype, log_std.dtype)
         if numpy:  # numpy's casts cost a third of torch's
-            out, log_std, x = (None if t is None else t.detach().numpy().astype(np.float64) for t in (out, log_std, x))
+            out, log_std, x = (
+                None if t is None else t.detach().numpy().astype(np.float64) for t in (out, log_std, x)
+            )
         else:
             out, log_std, x = (None if t is None else t.detach().double() for t in (out, log_std, x))
         xp = ops(out)
@@ -539,7 +551,9 @@ class _TanhTruncated(torch.autograd.Function):
         ctx.saved = (params, parts)  # not tensors: as attributes
         value = value.sum(-1)
         if numpy:
-            value = torch.from_numpy(value.astype(np.float32 if ctx.dtypes[0] == torch.float32 else np.float64))
+            value = torch.from_numpy(
+                value.astype(np.float32 if ctx.dtypes[0] == torch.float32 else np.float64)
+            )
         return value.to(ctx.dtypes[0])
 
     @staticmethod
@@ -554,8 +568,10 @@ class _TanhTruncated(torch.autograd.Function):
             g_mu, g_sigma, _ = log_prob_grads_std(grad, *parts)
         g_out, g_log_std = _tanh_truncated_chain(params, ctx.adjust, g_mu, g_sigma)
         if ctx.numpy:
-            g_out, g_log_std = (torch.from_numpy(g.astype(np.float32 if t == torch.float32 else np.float64))
-                                for g, t in zip((g_out, g_log_std), ctx.dtypes))
+            g_out, g_log_std = (
+                torch.from_numpy(g.astype(np.float32 if t == torch.float32 else np.float64))
+                for g, t in zip((g_out, g_log_std), ctx.dtypes)
+            )
         return g_out.to(ctx.dtypes[0]), g_log_std.to(ctx.dtypes[1]), None, None, None
 
 
@@ -673,7 +689,12 @@ def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = K, d_
 
 def heads_table() -> str:
     """README's table of the heads, from the registry (a test keeps README's copy equal to it)."""
-    rows = ["| `--policy` | paper's name | stored sample -> env action | log-likelihood |", "|---|---|---|---|"]
-    rows += [f"| `{n}` | {c.label}{f' ({c.source})' if c.source else ''} | {c.draws} | {c.likelihood} |"
-             for n, c in HEADS.items()]
+    rows = [
+        "| `--policy` | paper's name | stored sample -> env action | log-likelihood |",
+        "|---|---|---|---|",
+    ]
+    rows += [
+        f"| `{n}` | {c.label}{f' ({c.source})' if c.source else ''} | {c.draws} | {c.likelihood} |"
+        for n, c in HEADS.items()
+    ]
     return "\n".join(rows)

@@ -28,8 +28,15 @@ from torch.distributions.utils import broadcast_all
 
 from array_ops import ops, stacked
 
-__all__ = ["TruncatedNormal", "log_z_std", "log_prob_std", "log_prob_grads_std", "entropy_std", "icdf_std",
-           "variance_std"]
+__all__ = [
+    "TruncatedNormal",
+    "entropy_std",
+    "icdf_std",
+    "log_prob_grads_std",
+    "log_prob_std",
+    "log_z_std",
+    "variance_std",
+]
 
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -162,8 +169,10 @@ class _Core:
 
 def _float64(kernel):
     """Run a kernel of the general path in float64 whatever the input dtype."""
+
     def run(*ts, **kw):
         return kernel(*[t.to(torch.float64) for t in ts], **kw)
+
     run.__name__ = kernel.__name__
     return run
 
@@ -180,11 +189,13 @@ class _Kernel(torch.autograd.Function):
     def forward(ctx, kernel, loc, scale, low, high, value):
         dtype = loc.dtype
         # grad=False lets a kernel skip derivative work nobody will use (no_grad, logging)
-        out, d_loc, d_scale, d_value = kernel(loc.detach(), scale.detach(), low, high, value.detach(),
-                                              grad=any(ctx.needs_input_grad[1:3]))
+        out, d_loc, d_scale, d_value = kernel(
+            loc.detach(), scale.detach(), low, high, value.detach(), grad=any(ctx.needs_input_grad[1:3])
+        )
         ctx.shapes = (loc.shape, scale.shape, value.shape)
-        ctx.save_for_backward(d_loc.to(dtype), d_scale.to(dtype),
-                              None if d_value is None else d_value.to(dtype))
+        ctx.save_for_backward(
+            d_loc.to(dtype), d_scale.to(dtype), None if d_value is None else d_value.to(dtype)
+        )
         return out.to(dtype)
 
     @staticmethod
@@ -193,8 +204,14 @@ class _Kernel(torch.autograd.Function):
         d_loc, d_scale, d_value = ctx.saved_tensors
         s_loc, s_scale, s_value = ctx.shapes
         gv = None if d_value is None else (grad * d_value).sum_to_size(s_value)
-        return (None, (grad * d_loc).sum_to_size(s_loc), (grad * d_scale).sum_to_size(s_scale),
-                None, None, gv)
+        return (
+            None,
+            (grad * d_loc).sum_to_size(s_loc),
+            (grad * d_scale).sum_to_size(s_scale),
+            None,
+            None,
+            gv,
+        )
 
 
 def _canonical_grads(c: _Core, d_mu_c, d_sigma_c):
@@ -225,8 +242,12 @@ def _k_log_prob(loc, scale, low, high, x, grad=True):
         g_sigma = torch.where(narrow, ((c.a + c.b) * dy + y_x * y_x - var_y - e1 * e1) / scale, g_sigma)
     g_x = -c.s * xi / scale
     zero = torch.zeros_like(lp)
-    return (torch.where(inside, lp, -math.inf), torch.where(inside, g_mu, zero),
-            torch.where(inside, g_sigma, zero), torch.where(inside, g_x, zero))
+    return (
+        torch.where(inside, lp, -math.inf),
+        torch.where(inside, g_mu, zero),
+        torch.where(inside, g_sigma, zero),
+        torch.where(inside, g_x, zero),
+    )
 
 
 @_float64
@@ -237,7 +258,7 @@ def _k_cdf(loc, scale, low, high, x, grad=True):
     # log F' = log(Phi(x') - Phi(a)) - log Z, both as scaled logs; the leftover
     # (min(x',0)^2 - min(b,0)^2)/2 is formed from d where it would cancel.
     logzs2, _, _ = _log_ndtr_diff_scaled(c.a, xi, c.w - d)
-    shift = torch.where(c.tail, d * (2 * c.b - d) / 2, -xi.clamp(max=0) ** 2 / 2)
+    shift = torch.where(c.tail, d * (2 * c.b - d) / 2, -(xi.clamp(max=0) ** 2) / 2)
     fc = torch.exp((logzs2 - c.logzs + shift).clamp(min=_EXP_FLOOR)).clamp(max=1.0)
     fc = torch.where(d >= c.w, torch.zeros_like(fc), fc)
     pxi = torch.exp(c.log_std_density(d).clamp(min=_EXP_FLOOR))
@@ -248,8 +269,12 @@ def _k_cdf(loc, scale, low, high, x, grad=True):
     inside = (x > low) & (x < high)
     zero = torch.zeros_like(out)
     out = torch.where(x <= low, zero, torch.where(x >= high, torch.ones_like(out), out))
-    return out, torch.where(inside, g_mu, zero), torch.where(inside, g_sigma, zero), \
-        torch.where(inside, g_x, zero)
+    return (
+        out,
+        torch.where(inside, g_mu, zero),
+        torch.where(inside, g_sigma, zero),
+        torch.where(inside, g_x, zero),
+    )
 
 
 def _ndtri_log(y: torch.Tensor) -> torch.Tensor:
@@ -270,16 +295,20 @@ def _icdf_canonical(c: _Core, p):
     a, b = c.a, c.b
     # Lower tail: Phi(x') = Phi(b) (p + (1 - p) e^delta), inverted in log space (e^delta
     # underflows when the far bound is many scales further out).
-    y = -b * b / 2 + torch.log(torch.special.erfcx(-b.clamp(max=0) / _SQRT2) / 2) \
+    y = (
+        -b * b / 2
+        + torch.log(torch.special.erfcx(-b.clamp(max=0) / _SQRT2) / 2)
         + torch.logaddexp(torch.log(p), torch.log1p(-p) + c.delta)
+    )
     x_tail = _ndtri_log(y.clamp(max=-math.log(2)))
     # Interval around 0: invert from whichever end keeps the argument of ndtri below 1/2.
     z = torch.exp(c.logzs)
     b_pos = b.clamp(min=0)
     m_lo = 0.5 * torch.erfc(-a / _SQRT2) + p * z
     m_hi = 0.5 * torch.erfc(b_pos / _SQRT2) + (1 - p) * z
-    x_mid = torch.where(m_lo < 0.5, torch.special.ndtri(m_lo.clamp(max=0.5)),
-                        -torch.special.ndtri(m_hi.clamp(max=0.5)))
+    x_mid = torch.where(
+        m_lo < 0.5, torch.special.ndtri(m_lo.clamp(max=0.5)), -torch.special.ndtri(m_hi.clamp(max=0.5))
+    )
     xi = torch.where(c.tail, x_tail, x_mid)
     return (b - xi).clamp(min=0).minimum(c.w)
 
@@ -351,8 +380,7 @@ def _narrow_moments(c: _Core):
     half, mid = c.w / 2, (c.a + c.b) / 2
     narrow = (c.w <= 1) & (mid.abs() * c.w <= 2)
     y = half[..., None] * torch.as_tensor(_GL_X, dtype=c.w.dtype)
-    f = torch.as_tensor(_GL_W, dtype=c.w.dtype) * torch.exp(
-        -(mid[..., None] * y + y * y / 2).clamp(max=700))
+    f = torch.as_tensor(_GL_W, dtype=c.w.dtype) * torch.exp(-(mid[..., None] * y + y * y / 2).clamp(max=700))
     f = f / f.sum(-1, keepdim=True)
     e1 = (f * y).sum(-1)
     return narrow, e1, (f * y * y).sum(-1) - e1 * e1
@@ -364,7 +392,7 @@ def _std_variance(c: _Core) -> torch.Tensor:
     e = pa - pb
     # In the tail v1 - 2 w P_a - dm^2 (all ~1/b^2); elsewhere the textbook form, which
     # has no b^2 terms to cancel.
-    var = torch.where(c.tail, c.v1 - 2 * w * pa - c.dm ** 2, 1 + a * pa - b * pb - e * e)
+    var = torch.where(c.tail, c.v1 - 2 * w * pa - c.dm**2, 1 + a * pa - b * pb - e * e)
     narrow, _, var_gl = _narrow_moments(c)
     return torch.where(narrow, var_gl, var).clamp(min=0)
 
@@ -453,7 +481,8 @@ def _fast_log_prob(loc, sigma, low, high, x):
     xp = ops(loc)
     inv, ab, lz = _fast_standardise(loc, sigma, low, high)
     inside = (x >= xp.const(low, x) if type(low) is float else x >= low) & (
-        x <= xp.const(high, x) if type(high) is float else x <= high)
+        x <= xp.const(high, x) if type(high) is float else x <= high
+    )
     return log_prob_std(inv, ab, lz, sigma, (x - loc) * inv, inside)
 
 
@@ -564,8 +593,13 @@ class TruncatedNormal(Distribution):
         high: upper bound u > l.
     """
 
-    arg_constraints = {"loc": constraints.real, "scale": constraints.positive,
-                       "low": constraints.real, "high": constraints.real}
+    # torch.distributions' convention: a class attribute every Distribution reads
+    arg_constraints = {  # noqa: RUF012
+        "loc": constraints.real,
+        "scale": constraints.positive,
+        "low": constraints.real,
+        "high": constraints.real,
+    }
     has_rsample = True
 
     def __init__(self, loc, scale, low, high, validate_args=None):
@@ -605,7 +639,7 @@ class TruncatedNormal(Distribution):
             self._wide_ = bool(((self.high - self.low) > self.scale).all())
         return self._wide_
 
-    def rsample(self, sample_shape=torch.Size()):
+    def rsample(self, sample_shape=torch.Size()):  # noqa: B008 (torch.distributions' signature)
         shape = self._extended_shape(sample_shape)
         u = torch.rand(shape, dtype=torch.float64, device=self.loc.device)
         if self._loc_inside:

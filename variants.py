@@ -20,7 +20,8 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-from collections.abc import Mapping, Sequence, Set
+from collections.abc import Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,8 +51,12 @@ GENTMAX = Method("gentmax", "GEntmax", "gaussian", GENTMAX_ENT_COEF, "#e377c2")
 def _methods() -> dict[str, Method]:
     """Table 1's heads in registry order, then GEntmax, then the diagnostic heads (GBounds): the
     display order of every table and legend."""
-    heads = [Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if not cls.diagnostic]
-    diagnostics = [Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if cls.diagnostic]
+    heads = [
+        Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if not cls.diagnostic
+    ]
+    diagnostics = [
+        Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if cls.diagnostic
+    ]
     return {m.slug: m for m in [*heads, GENTMAX, *diagnostics]}
 
 
@@ -85,16 +90,17 @@ class _LiveSequence(_Live, Sequence):
         return self._make()[i]
 
 
-class _LiveSet(_Live, Set):
+class _LiveSet(_Live, AbstractSet):
     pass
 
 
 METHODS: Mapping[str, Method] = _LiveMapping(_methods)
 LABELS: Sequence[str] = _LiveSequence(lambda: [m.label for m in _methods().values()])
 TABLE1_LABELS: Sequence[str] = _LiveSequence(
-    lambda: [cls.label for cls in HEADS.values() if not cls.diagnostic])
+    lambda: [cls.label for cls in HEADS.values() if not cls.diagnostic]
+)
 # Only heads that read k and d_min split runs by them; for the others they are ignored.
-USES_K_DMIN: Set[str] = _LiveSet(lambda: {name for name, cls in HEADS.items() if cls.takes_k_dmin})
+USES_K_DMIN: AbstractSet[str] = _LiveSet(lambda: {name for name, cls in HEADS.items() if cls.takes_k_dmin})
 
 
 def method_of(summary: dict) -> Method:

@@ -11,23 +11,26 @@ import argparse
 import math
 import os
 import sys
+from functools import partial
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-parser.add_argument("--repo", default=os.path.join(HERE, ".."), help="the checkout whose policies.py to measure")
+parser.add_argument(
+    "--repo", default=os.path.join(HERE, ".."), help="the checkout whose policies.py to measure"
+)
 args = parser.parse_args()
 sys.path[:0] = [os.path.abspath(args.repo), os.path.join(HERE, "..", "tests")]
 
-import mpmath as mp  # noqa: E402
-import scipy.special  # noqa: E402
-import scipy.stats as st  # noqa: E402
-import torch  # noqa: E402
+import mp_heads as M
+import mp_reference as R
+import mpmath as mp
+import scipy.special
+import scipy.stats as st
+import torch
 
-import mp_heads as M  # noqa: E402
-import mp_reference as R  # noqa: E402
-from policies import TruncatedNormal, make_head  # noqa: E402
+from policies import TruncatedNormal, make_head
 
 SA = (2.0, 0.01)
 
@@ -52,19 +55,34 @@ print(f"policies.py from {os.path.abspath(args.repo)}, torch {torch.__version__}
 h = head("sa-tgaussian", -5.0)
 out = torch.tensor([[9.5]])
 exact = M.tanh_truncated(9.5, h.log_std.item(), SA)[1]
-line("sa-tgaussian scale() vs exact sigma' (rel)", rel(h.scale(out).item(), exact), "g 9.5, log_std -5, float32")
+line(
+    "sa-tgaussian scale() vs exact sigma' (rel)",
+    rel(h.scale(out).item(), exact),
+    "g 9.5, log_std -5, float32",
+)
 
 # the rollout's sampler against the exact distribution
 for log_std, dtype in ((-10.0, np.float64), (-5.0, np.float32)):
     h = head("sa-tgaussian", log_std)
-    x = h.numpy_sampler()(np.full((200_000, 1), 9.5, dtype), np.random.default_rng(0))[:, 0].astype(np.float64)
+    x = h.numpy_sampler()(np.full((200_000, 1), 9.5, dtype), np.random.default_rng(0))[:, 0].astype(
+        np.float64
+    )
     mu, sigma = M.tanh_truncated(9.5, h.log_std.item(), SA)
     n, sigma = float(1 - mu), float(sigma)
     lo = scipy.special.ndtr(-(2 - n) / sigma)
     z = scipy.special.ndtr(n / sigma) - lo
-    p = st.kstest(x, lambda v: (scipy.special.ndtr(((v - 1) + n) / sigma) - lo) / z).pvalue
-    print(f"{'sa-tgaussian numpy sampler, KS p-value at 200k draws':<62} {p:>10.2e}   "
-          f"g 9.5, log_std {log_std}, {np.dtype(dtype).name} output")
+    cdf = partial(
+        lambda v, n, sigma, lo, z: (scipy.special.ndtr(((v - 1) + n) / sigma) - lo) / z,
+        n=n,
+        sigma=sigma,
+        lo=lo,
+        z=z,
+    )
+    p = st.kstest(x, cdf).pvalue
+    print(
+        f"{'sa-tgaussian numpy sampler, KS p-value at 200k draws':<62} {p:>10.2e}   "
+        f"g 9.5, log_std {log_std}, {np.dtype(dtype).name} output"
+    )
 
 # gradients of log_prob and entropy w.r.t. the actor output and log_std
 for name, adjust in (("sa-tgaussian", SA), ("tgaussian", None)):
@@ -76,13 +94,18 @@ for name, adjust in (("sa-tgaussian", SA), ("tgaussian", None)):
                 o = torch.tensor([[g]], dtype=dtype, requires_grad=True)
                 torch.manual_seed(1)
                 s = hh.sample(o.detach())
-                for what, fn, ref_fn, rest in (("log_prob", lambda: hh.log_prob(o, s), M.log_prob, (s.item(),)),
-                                                ("entropy", lambda: hh.entropy(o), M.entropy, ())):
+                for what, fn, ref_fn, rest in (
+                    ("log_prob", partial(hh.log_prob, o, s), M.log_prob, (s.item(),)),
+                    ("entropy", partial(hh.entropy, o), M.entropy, ()),
+                ):
                     got = torch.autograd.grad(fn().sum(), [o, hh.log_std])
                     want = M.grad(ref_fn, g, hh.log_std.item(), *rest, adjust)
                     for gv, wv, wrt in zip(got, want, ("out", "log_std")):
                         if abs(wv) > 1e-3 and rel(gv.item(), wv) > worst:
-                            worst, where = rel(gv.item(), wv), f"{what} d/d{wrt}, g {g}, log_std {log_std}, {dtype}"
+                            worst, where = (
+                                rel(gv.item(), wv),
+                                f"{what} d/d{wrt}, g {g}, log_std {log_std}, {dtype}",
+                            )
     line(f"{name} gradients vs mpmath where |exact| > 1e-3 (rel)", worst, where)
 
 for name, adjust in (("sa-tgaussian", SA), ("tgaussian", None)):
@@ -108,26 +131,40 @@ for log_std in (1.0, 2.0):
     o = torch.zeros(1, 1, dtype=torch.float64)
     ent, sd = M.logit_moments(0.0, log_std)
     line("logit entropy vs quadrature (abs)", abs(hh.entropy(o).item() - ent), f"mu 0, log_std {log_std}")
-    line("logit action std vs quadrature (abs)", abs(hh.action_std(o).item() - sd), f"mu 0, log_std {log_std}")
+    line(
+        "logit action std vs quadrature (abs)", abs(hh.action_std(o).item() - sd), f"mu 0, log_std {log_std}"
+    )
 o, xv = torch.zeros(1, 1, dtype=torch.float64), -10.5
 with torch.no_grad():
     hh.log_std.fill_(0.0)
 ref = -xv * xv / 2 - math.log(math.sqrt(2 * math.pi)) + 2 * mp.log(mp.cosh(xv))
-line("logit log_prob, float64 (abs)", abs(hh.log_prob(o, torch.tensor([[xv]], dtype=torch.float64)).item() - float(ref)),
-     "x -10.5 (softplus threshold)")
+line(
+    "logit log_prob, float64 (abs)",
+    abs(hh.log_prob(o, torch.tensor([[xv]], dtype=torch.float64)).item() - float(ref)),
+    "x -10.5 (softplus threshold)",
+)
 
 hh = head("gbounds", -1.0)
 pp = mp.ncdf(2 / mp.exp(mp.mpf(hh.log_std.item())))
-line("gbounds action std, float32 (rel)", rel(hh.action_std(torch.tensor([[2.0]])).item(), 2 * mp.sqrt(pp * (1 - pp))),
-     "g 2, log_std -1")
+line(
+    "gbounds action std, float32 (rel)",
+    rel(hh.action_std(torch.tensor([[2.0]])).item(), 2 * mp.sqrt(pp * (1 - pp))),
+    "g 2, log_std -1",
+)
 
 hb = make_head("beta", 1)
 ob = torch.tensor([[50.0, -50.0]])
 a, b = (float(v) for v in torch.nn.functional.softplus(ob.double() + hb.offset)[0] + 1)
 y = 0.98
-stored = torch.tensor([[math.log(y / (1 - y)) if hasattr(hb, "transform") else y]])  # z = logit(y) or y itself
+stored = torch.tensor(
+    [[math.log(y / (1 - y)) if hasattr(hb, "transform") else y]]
+)  # z = logit(y) or y itself
 ref = (a - 1) * mp.log(y) + (b - 1) * mp.log(1 - y) - mp.log(mp.beta(a, b))
-line("beta log_prob, float32 (rel)", rel(hb.log_prob(ob, stored).item(), ref), f"alpha {a:.1f}, beta {b:.3f}, y 0.98")
+line(
+    "beta log_prob, float32 (rel)",
+    rel(hb.log_prob(ob, stored).item(), ref),
+    f"alpha {a:.1f}, beta {b:.3f}, y 0.98",
+)
 
 worst = 0.0
 for (lo, hi), mu_, sg in ((4.0, 4.5), -1.0, 1e3), ((4.0, 4.5), 0.0, 1e3), ((-1.0, 1.0), 0.0, 1e3):
@@ -142,7 +179,7 @@ for (lo, hi), mu_, sg in ((4.0, 4.5), -1.0, 1e3), ((4.0, 4.5), 0.0, 1e3), ((-1.0
         worst = max(worst, abs(loc.grad.item() - gm) / size, abs(scale.grad.item() - gs) / size)
 line("TruncatedNormal float64 log_prob gradient, nearly uniform", worst, "scale 1e3 on [4, 4.5] and [-1, 1]")
 
-import policies  # noqa: E402
+import policies
 
 xg = torch.tensor([0.0], requires_grad=True)
 policies._log_ndtr(xg).backward()

@@ -16,8 +16,9 @@ import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:0] = [os.path.join(HERE, ".."), os.path.join(HERE, "..", "tests")]
-import mp_reference as R  # noqa: E402
-from policies import TruncatedNormal  # noqa: E402
+import mp_reference as R
+
+from policies import TruncatedNormal
 
 LOCS = [-10.0, -3.0, -1.0, -0.2, 0.0, 0.3, 1.0, 3.0, 10.0]
 SCALES = [1e-4, 1e-3, 1e-2, 0.1, 0.5, 1.0, 10.0, 1e3]
@@ -33,10 +34,12 @@ def baseline_log_prob(loc, scale, x, lo, hi, clamp):
 
 
 def main():
-    print(f"{len(BOUNDS) * len(LOCS) * len(SCALES)} parameter sets x {len(QS)} points "
-          "(bounds [-1, 1] and [4, 4.5], loc -10..10, scale 1e-4..1e3)")
+    print(
+        f"{len(BOUNDS) * len(LOCS) * len(SCALES)} parameter sets x {len(QS)} points "
+        "(bounds [-1, 1] and [4, 4.5], loc -10..10, scale 1e-4..1e3)"
+    )
     for dtype, tol in ((torch.float32, (1e-5, 1e-6, 1e-5, 1e-4)), (torch.float64, (1e-10,) * 4)):
-        worst = dict(log_prob=0.0, cdf=0.0, entropy=0.0, variance=0.0)
+        worst = {"log_prob": 0.0, "cdf": 0.0, "entropy": 0.0, "variance": 0.0}
         bad = {"textbook": [0, 0.0], "clamped Phi (torchrl)": [0, 0.0]}
         for (lo, hi), mu, sg in itertools.product(BOUNDS, LOCS, SCALES):
             loc, scale = torch.tensor(mu, dtype=dtype), torch.tensor(sg, dtype=dtype)
@@ -60,10 +63,14 @@ def main():
         n = len(BOUNDS) * len(LOCS) * len(SCALES)
         print(f"\n{dtype}:")
         for (k, v), t in zip(worst.items(), tol):
-            print(f"  {k:9s} worst error {v:9.2e}   (tolerance {t:g}{' relative' if k != 'cdf' and k != 'entropy' else ''})")
+            print(
+                f"  {k:9s} worst error {v:9.2e}   (tolerance {t:g}{' relative' if k != 'cdf' and k != 'entropy' else ''})"
+            )
         for name, (nonfinite, err) in bad.items():
-            print(f"  baseline {name}: NaN/inf on {nonfinite}/{n} parameter sets, "
-                  f"worst log_prob error elsewhere {err:.2e}")
+            print(
+                f"  baseline {name}: NaN/inf on {nonfinite}/{n} parameter sets, "
+                f"worst log_prob error elsewhere {err:.2e}"
+            )
 
 
 if __name__ == "__main__":

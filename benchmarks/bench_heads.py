@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from policies import HEADS, make_head  # noqa: E402
+from policies import HEADS, make_head
 
 
 def main():
@@ -65,8 +65,10 @@ def main():
     names = {"lp": "log_prob+bwd 64x6", "sample": "sample() 1x6", "numpy": "numpy_sampler 1x6"}
     print(f"{'head':14s}" + "".join(f" {names[k]:>18s} {'ratio':>6s}" for k, _ in kinds))
     for n in heads:
-        print(f"{n:14s}" + "".join(f" {med[(n, k)]:15.1f} us {med[(n, k)] / med[('gaussian', k)]:5.2f}x"
-                                   for k, _ in kinds))
+        print(
+            f"{n:14s}"
+            + "".join(f" {med[(n, k)]:15.1f} us {med[(n, k)] / med[('gaussian', k)]:5.2f}x" for k, _ in kinds)
+        )
 
 
 if __name__ == "__main__":

@@ -99,8 +99,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-steps", type=int, default=16_000, help="env steps of each env-only loop")
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of 8 x 256 steps")
-    parser.add_argument("--cleanrl", default=os.environ.get("CLEANRL_SCRIPT"),
-                        help="CleanRL's ppo_continuous_action.py (default: $CLEANRL_SCRIPT; none: not run)")
+    parser.add_argument(
+        "--cleanrl",
+        default=os.environ.get("CLEANRL_SCRIPT"),
+        help="CleanRL's ppo_continuous_action.py (default: $CLEANRL_SCRIPT; none: not run)",
+    )
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -137,6 +140,7 @@ def main():
     for backend, sps in trainer.items():
         print(f"| ppo_continuous.py --env-backend {backend} | {sps:,} | "
               f"{f'{sps / cleanrl:.2f}x' if cleanrl else 'CleanRL not run'} |")  # fmt: skip
+
 
 if __name__ == "__main__":
     main()

@@ -11,10 +11,10 @@ import numpy as np
 import torch
 from torch.distributions import Normal
 
-from plots import style
-from truncated_normal import TruncatedNormal
 from envs import ABAR_THRESHOLD
+from plots import style
 from scale_adjust import D_MIN, K, discount
+from truncated_normal import TruncatedNormal
 
 LOW, HIGH = -1.0, 1.0  # the paper rescales every task's actions to (-1, 1)
 SIGMA = 0.5  # the paper's sigma_init, used in Fig. 1

@@ -56,8 +56,11 @@ def curve_grid(runs, labels, left, right, name, out, log):
         ax.set_title(task)
         ax.set_xlabel("environment steps")
         # 300000 and 250000 side by side overlap: label steps as 250k, 1M
-        ax.xaxis.set_major_formatter(style.plt.FuncFormatter(
-            lambda v, _: f"{v / 1e6:g}M" if v >= 1e6 else f"{v / 1e3:g}k" if v else "0"))
+        ax.xaxis.set_major_formatter(
+            style.plt.FuncFormatter(
+                lambda v, _: f"{v / 1e6:g}M" if v >= 1e6 else f"{v / 1e3:g}k" if v else "0"
+            )
+        )
         ax.set_ylabel(left[2])
         if twin:
             twin.set_ylabel(right[2])

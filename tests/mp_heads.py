@@ -4,9 +4,8 @@ The truncated heads' mu = tanh(g) and sigma' = exp(log_std) d(mu) (eq. 6-8) are 
 mp_reference's 80 digits, so no rounding of tanh(g) to a bound enters the reference.
 """
 
-import mpmath as mp
-
 import mp_reference as R
+import mpmath as mp
 
 
 def tanh_truncated(g, log_std, adjust):
@@ -48,7 +47,7 @@ def logit_moments(mu, log_std):
         pts = [mu - 40 * s, mu + 40 * s]
         if pts[0] < 0 < pts[1]:
             pts.insert(1, mp.mpf(0))
-        pdf = lambda x: mp.npdf(x, mu, s)  # noqa: E731
+        pdf = lambda x: mp.npdf(x, mu, s)
         e_lj = mp.quad(lambda x: -2 * mp.log(mp.cosh(x)) * pdf(x), pts)
         m = mp.quad(lambda x: mp.tanh(x) * pdf(x), pts)
         var = mp.quad(lambda x: (mp.tanh(x) - m) ** 2 * pdf(x), pts)

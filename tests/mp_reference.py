@@ -23,7 +23,7 @@ def _z(a, b):
 def log_prob(mu, sg, lo, hi, x):
     a, b = _ab(mu, sg, lo, hi)
     xi = (x - mu) / sg
-    return -mp.log(sg) - xi ** 2 / 2 - mp.log(2 * mp.pi) / 2 - mp.log(_z(a, b))
+    return -mp.log(sg) - xi**2 / 2 - mp.log(2 * mp.pi) / 2 - mp.log(_z(a, b))
 
 
 def cdf(mu, sg, lo, hi, x):
@@ -42,14 +42,14 @@ def _p(mu, sg, lo, hi):
 
 def mean(mu, sg, lo, hi):
     a0 = (lo - mu) / sg
-    a, b, z, pa, pb = _p(mu, sg, lo, hi)
+    *_, pa, pb = _p(mu, sg, lo, hi)
     e = pa - pb
     return mu + sg * (-e if a0 > 0 else e)
 
 
 def variance(mu, sg, lo, hi):
-    a, b, z, pa, pb = _p(mu, sg, lo, hi)
-    return sg ** 2 * (1 + a * pa - b * pb - (pa - pb) ** 2)
+    a, b, _, pa, pb = _p(mu, sg, lo, hi)
+    return sg**2 * (1 + a * pa - b * pb - (pa - pb) ** 2)
 
 
 def entropy(mu, sg, lo, hi):
@@ -67,8 +67,7 @@ def icdf_grad(mu, sg, lo, hi, x):
 
 def grad(fn, mu, sg, lo, hi, *rest):
     """(d/dmu, d/dsigma) of fn(mu, sigma, lo, hi, *rest) by mpmath's high-precision diff."""
-    return (mp.diff(lambda m: fn(m, sg, lo, hi, *rest), mu),
-            mp.diff(lambda s: fn(mu, s, lo, hi, *rest), sg))
+    return (mp.diff(lambda m: fn(m, sg, lo, hi, *rest), mu), mp.diff(lambda s: fn(mu, s, lo, hi, *rest), sg))
 
 
 def mpf(*xs):

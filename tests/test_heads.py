@@ -41,13 +41,16 @@ def test_log_prob_matches_scipy(name):
     if name in ("gaussian", "gbounds"):
         ref = st.norm.logpdf(x, mu, sigma)
     elif name == "capg":
-        ref = np.where(x <= -1, st.norm.logcdf((-1 - mu) / sigma),
-                       np.where(x >= 1, st.norm.logsf((1 - mu) / sigma), st.norm.logpdf(x, mu, sigma)))
+        ref = np.where(
+            x <= -1,
+            st.norm.logcdf((-1 - mu) / sigma),
+            np.where(x >= 1, st.norm.logsf((1 - mu) / sigma), st.norm.logpdf(x, mu, sigma)),
+        )
     elif name == "beta":  # the Beta density of y at y = expit(z), z the stored sample
         conc = torch.nn.functional.softplus(out_b + head.offset).numpy() + 1
         ref = st.beta.logpdf(scipy.special.expit(x), conc[:, :ACT], conc[:, ACT:])
     elif name == "logit":
-        ref = st.norm.logpdf(x, mu, sigma) - np.log1p(-np.tanh(x) ** 2)
+        ref = st.norm.logpdf(x, mu, sigma) - np.log1p(-(np.tanh(x) ** 2))
     elif name in ("tgaussian", "sa-tgaussian"):
         loc = np.tanh(mu)
         sc = sigma * (discount(torch.tensor(loc)).numpy() if name == "sa-tgaussian" else 1.0)
@@ -195,8 +198,11 @@ def test_bad_arguments_give_clear_errors():
 
 
 @settings(max_examples=60, deadline=None)
-@given(name=hs.sampled_from(list(HEADS)), vals=hs.lists(hs.floats(-30, 30), min_size=ACT, max_size=ACT),
-       log_std=hs.floats(-8, 2))
+@given(
+    name=hs.sampled_from(list(HEADS)),
+    vals=hs.lists(hs.floats(-30, 30), min_size=ACT, max_size=ACT),
+    log_std=hs.floats(-8, 2),
+)
 def test_property_random_outputs(name, vals, log_std):
     head = make_head(name, ACT)
     if hasattr(head, "log_std"):
@@ -275,7 +281,7 @@ def test_fused_truncated_log_prob_equals_its_composition(name, dtype, numpy_on_c
 
     ref = TruncatedNormal(mu, sigma, -1.0, 1.0).log_prob(sample.double()).sum(-1)
     g_ref = torch.autograd.grad(ref.sum(), [out64, log_std64])
-    tol = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-10, "atol": 1e-10}
     assert fused.dtype == dtype and torch.allclose(fused.double(), ref, **tol)
     for a, b in zip(g_fused, g_ref):
         assert a.dtype == dtype and torch.isfinite(a).all() and torch.allclose(a.double(), b, **tol), (a, b)
@@ -297,7 +303,9 @@ def _ks_reference(name, head, out):
         mu = np.tanh(o)
         if name == "sa-tgaussian":
             sigma = sigma * discount(torch.tensor(mu)).numpy()
-        return [st.truncnorm((-1 - mu[i]) / sigma[i], (1 - mu[i]) / sigma[i], mu[i], sigma[i]) for i in range(ACT)]
+        return [
+            st.truncnorm((-1 - mu[i]) / sigma[i], (1 - mu[i]) / sigma[i], mu[i], sigma[i]) for i in range(ACT)
+        ]
     if name in ("gaussian", "capg", "logit", "gbounds"):  # the stored sample is the unclipped Gaussian's
         return [st.norm(o[i], sigma[i]) for i in range(ACT)]
     pytest.skip(f"no scipy reference for the head {name!r}")

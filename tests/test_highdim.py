@@ -20,8 +20,13 @@ needs_dmc = pytest.mark.skipif(
 def test_dog_walk_trains_and_writes_a_complete_summary(tmp_path, policy):
     """One full default-size rollout (2048 steps) and update on dog-walk: 38 action dims,
     the Dict observation flattened to 223 numbers, ids registered by the trainer itself."""
-    args = pc.Args(env="dm_control/dog-walk-v0", policy=policy, total_timesteps=2048,
-                   logdir=str(tmp_path), exp_name=policy)
+    args = pc.Args(
+        env="dm_control/dog-walk-v0",
+        policy=policy,
+        total_timesteps=2048,
+        logdir=str(tmp_path),
+        exp_name=policy,
+    )
     result = pc.train(args)
     summary = json.loads((tmp_path / policy / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["global_step"] == 2048

@@ -75,16 +75,39 @@ def test_a_registered_head_trains_sweeps_and_plots(laplace, tmp_path, capsys):
 
     # trains, and its run is a run of its own method
     logdir = tmp_path / "runs"
-    args = pc.Args(env="ToyTarget-v0", policy=laplace, seed=1, total_timesteps=2048, num_steps=256,
-                   num_minibatches=4, logdir=str(logdir), exp_name="ToyTarget-v0__laplace__s1")
+    args = pc.Args(
+        env="ToyTarget-v0",
+        policy=laplace,
+        seed=1,
+        total_timesteps=2048,
+        num_steps=256,
+        num_minibatches=4,
+        logdir=str(logdir),
+        exp_name="ToyTarget-v0__laplace__s1",
+    )
     with contextlib.redirect_stdout(io.StringIO()):
         summary = pc.train(args)
     assert summary["status"] == "complete" and math.isfinite(summary["final_return"])
     assert variants.method_label(summary) == "Laplace" and "laplace" in variants.METHODS
 
     # a sweep knows it as a method
-    assert sweep.main(["table1", "--policies", laplace, "--envs", "ToyTarget-v0", "--seeds", "1-2",
-                       "--logdir", str(logdir), "--dry-run"]) == 0
+    assert (
+        sweep.main(
+            [
+                "table1",
+                "--policies",
+                laplace,
+                "--envs",
+                "ToyTarget-v0",
+                "--seeds",
+                "1-2",
+                "--logdir",
+                str(logdir),
+                "--dry-run",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert printed.count("--policy laplace") == 2 and "2 runs" in printed
 
@@ -113,4 +136,5 @@ def test_a_head_needs_a_class_of_its_own():
     with pytest.raises(TypeError, match="Head subclass"):
         register_head("x")(object)
     assert json.dumps(list(HEADS)) == json.dumps(
-        ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian", "gbounds"])
+        ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian", "gbounds"]
+    )

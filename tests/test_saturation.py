@@ -4,6 +4,7 @@ sampler, against mpmath, in float32 and float64; and the same noise through torc
 
 import math
 
+import mp_heads as M
 import mpmath as mp
 import numpy as np
 import pytest
@@ -11,7 +12,6 @@ import scipy.special
 import scipy.stats as st
 import torch
 
-import mp_heads as M
 from policies import HEADS, LogitHead, make_head
 
 G = [-20.0, -15.0, -12.0, -9.5, -3.0, 0.0, 0.5, 5.0, 9.5, 12.0, 20.0]
@@ -48,7 +48,9 @@ def test_truncated_heads_match_mpmath_at_saturation(name, adjust, dtype):
         paths = {
             "scale()": head.scale(out)[:, 0].detach(),
             "numpy params": head.params(out.numpy(), head.log_std.detach().numpy())[-1],
-            "float64 draw params": head.params(out.double().numpy(), head.log_std.detach().double().numpy())[-1],
+            "float64 draw params": head.params(out.double().numpy(), head.log_std.detach().double().numpy())[
+                -1
+            ],
         }
         for path, sigma in paths.items():
             sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64).reshape(-1), (len(G),))
@@ -88,13 +90,22 @@ def exact_truncated_cdf(g, log_std, adjust):
     sign = 1.0 if g >= 0 else -1.0
     a, b = -(2 - n) / sigma, n / sigma  # in the frame where the near bound is the upper one
     lo, z = scipy.special.ndtr(a), scipy.special.ndtr(b) - scipy.special.ndtr(a)
-    return lambda x: (scipy.special.ndtr(((sign * np.asarray(x) - 1) + n) / sigma) - lo) / z * sign + (sign < 0)
+    return lambda x: (
+        (scipy.special.ndtr(((sign * np.asarray(x) - 1) + n) / sigma) - lo) / z * sign + (sign < 0)
+    )
 
 
 @pytest.mark.parametrize("name,adjust", TRUNCATED[:2])
-@pytest.mark.parametrize("g,log_std,dtype", [(9.5, -10.0, np.float64), (15.0, -10.0, np.float64),
-                                             (-12.0, -10.0, np.float64), (9.5, -5.0, np.float32),
-                                             (-12.0, -5.0, np.float32)])
+@pytest.mark.parametrize(
+    "g,log_std,dtype",
+    [
+        (9.5, -10.0, np.float64),
+        (15.0, -10.0, np.float64),
+        (-12.0, -10.0, np.float64),
+        (9.5, -5.0, np.float32),
+        (-12.0, -5.0, np.float32),
+    ],
+)
 def test_rollout_sampler_passes_ks_at_saturation(name, adjust, g, log_std, dtype):
     """200,000 draws of the trainer's per-step sampler against the exact distribution. (float32
     samples lie on float32's grid, ~6e-8 apart near 1: tested where that is below 1e-3 scales.)"""
@@ -122,7 +133,7 @@ def test_torch_and_numpy_draw_the_same_samples_from_the_same_noise(name, dtype):
     from_numpy = head.numpy_sampler()(out, noise=noise)
     from_torch = head.sample(torch.from_numpy(out), noise=torch.from_numpy(noise)).numpy()
     assert from_numpy.dtype == from_torch.dtype == dtype
-    tol = dict(rtol=1e-6, atol=1e-7) if dtype == np.float32 else dict(rtol=1e-10, atol=1e-12)
+    tol = {"rtol": 1e-6, "atol": 1e-7} if dtype == np.float32 else {"rtol": 1e-10, "atol": 1e-12}
     assert np.allclose(from_numpy, from_torch, **tol), (from_numpy, from_torch)
     # ... and a different noise gives different samples (the noise is really used)
     other = head.numpy_sampler()(out, noise=noise[::-1].copy())

@@ -32,8 +32,9 @@ def test_matches_slow_reference(dtype):
         mu = torch.linspace(lo, hi, 101, dtype=dtype)
         for k in KS:
             for d_min in DMINS:
-                ref = torch.tensor([slow_discount(m, lo, hi, k, d_min) for m in mu.double().tolist()],
-                                   dtype=torch.float64)
+                ref = torch.tensor(
+                    [slow_discount(m, lo, hi, k, d_min) for m in mu.double().tolist()], dtype=torch.float64
+                )
                 tol = 1e-5 if dtype == torch.float32 else 1e-12
                 assert torch.allclose(discount(mu, lo, hi, k, d_min).double(), ref, atol=tol, rtol=0)
 
@@ -45,7 +46,9 @@ def test_properties():
         for k in KS:
             for d_min in DMINS:
                 d = discount(mu, lo, hi, k, d_min)
-                assert discount(torch.tensor(c, dtype=torch.float64), lo, hi, k, d_min).item() == pytest.approx(1.0)
+                assert discount(
+                    torch.tensor(c, dtype=torch.float64), lo, hi, k, d_min
+                ).item() == pytest.approx(1.0)
                 ends = discount(torch.tensor([lo, hi], dtype=torch.float64), lo, hi, k, d_min)
                 assert torch.allclose(ends, torch.full_like(ends, d_min), atol=1e-15)
                 assert torch.allclose(d, d.flip(0), atol=1e-12)  # symmetric about c
@@ -87,7 +90,7 @@ def test_gradient_matches_analytic_inside():
     k, d_min = 2.0, 0.01
     discount(mu, k=k, d_min=d_min).sum().backward()
     m = mu.detach().numpy()
-    ref = -(1 - d_min) * m / np.sqrt(1 - m ** 2)  # d/dmu of sqrt(1 - mu^2)
+    ref = -(1 - d_min) * m / np.sqrt(1 - m**2)  # d/dmu of sqrt(1 - mu^2)
     assert np.allclose(mu.grad.numpy(), ref, rtol=1e-10)
     # other k take the general branch, and other bounds scale both: against central differences
     h = 1e-6
@@ -96,8 +99,10 @@ def test_gradient_matches_analytic_inside():
             x = (mu.detach() + 1) * (high - low) / 2 + low  # the same points, inside [low, high]
             x.requires_grad_(True)
             discount(x, low, high, k=k, d_min=d_min).sum().backward()
-            num = (discount(x.detach() + h, low, high, k=k, d_min=d_min)
-                   - discount(x.detach() - h, low, high, k=k, d_min=d_min)) / (2 * h)
+            num = (
+                discount(x.detach() + h, low, high, k=k, d_min=d_min)
+                - discount(x.detach() - h, low, high, k=k, d_min=d_min)
+            ) / (2 * h)
             assert torch.allclose(x.grad, num, rtol=1e-7), (k, low, high)
 
 
@@ -123,4 +128,6 @@ def test_numpy_input_gives_the_tensor_value():
     mu = np.linspace(-1, 1, 101)
     for k, d_min in ((2.0, 0.01), (0.5, 0.2), (7.0, 2.0)):
         ref = discount(torch.from_numpy(mu), k=k, d_min=d_min).numpy()
-        assert np.allclose(discount(mu, k=k, d_min=d_min), ref, rtol=1e-14, atol=0)  # pow may differ by an ulp
+        assert np.allclose(
+            discount(mu, k=k, d_min=d_min), ref, rtol=1e-14, atol=0
+        )  # pow may differ by an ulp

@@ -3,6 +3,7 @@
 import itertools
 import math
 
+import mp_reference as R
 import mpmath as mp
 import numpy as np
 import pytest
@@ -11,7 +12,6 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-import mp_reference as R
 from truncated_normal import TruncatedNormal
 
 LOCS = [-10.0, -3.0, -1.0, -0.2, 0.0, 0.3, 1.0, 3.0, 10.0]
@@ -20,8 +20,7 @@ BOUNDS = [(-1.0, 1.0), (4.0, 4.5)]
 GRID = list(itertools.product(BOUNDS, LOCS, SCALES))
 QS = np.array([0.0, 1e-6, 0.01, 0.1, 0.37, 0.5, 0.9, 0.999, 1 - 1e-6, 1.0])
 # Tolerances of the issue: (float32, float64)
-TOL = {"log_prob": (1e-5, 1e-10), "cdf": (1e-6, 1e-10), "entropy": (1e-5, 1e-10),
-       "variance": (1e-4, 1e-10)}
+TOL = {"log_prob": (1e-5, 1e-10), "cdf": (1e-6, 1e-10), "entropy": (1e-5, 1e-10), "variance": (1e-4, 1e-10)}
 DTYPES = [torch.float32, torch.float64]
 
 
@@ -87,8 +86,13 @@ def test_scipy_entropy_is_unstable_where_we_are_not():
         h = st.truncnorm(a, b, loc=mu, scale=sg).entropy()
         ref = float(R.entropy(*R.mpf(mu, sg, lo, hi)))
         bad += not (np.isfinite(h) and abs(h - ref) < 1e-6)
-        ours = TruncatedNormal(torch.tensor(mu, dtype=torch.float64), torch.tensor(sg, dtype=torch.float64),
-                               lo, hi).entropy().item()
+        ours = (
+            TruncatedNormal(
+                torch.tensor(mu, dtype=torch.float64), torch.tensor(sg, dtype=torch.float64), lo, hi
+            )
+            .entropy()
+            .item()
+        )
         assert abs(ours - ref) < 1e-10
     assert bad > 0
 
@@ -104,12 +108,13 @@ def test_gradients_match_mpmath_float64():
     def upd(name, e):
         worst[name] = max(worst.get(name, 0.0), e)
 
-    for (lo, hi), mu, sg in itertools.product(BOUNDS, [-10.0, -1.0, 0.0, 0.3, 1.0, 10.0],
-                                               [1e-4, 1e-2, 0.5, 10.0, 1e3]):
+    for (lo, hi), mu, sg in itertools.product(
+        BOUNDS, [-10.0, -1.0, 0.0, 0.3, 1.0, 10.0], [1e-4, 1e-2, 0.5, 10.0, 1e3]
+    ):
         m, s, l, h = R.mpf(mu, sg, lo, hi)
         for name, ref_fn in [("entropy", R.entropy), ("mean", R.mean), ("variance", R.variance)]:
             loc, scale, d = make(mu, sg, lo, hi, torch.float64, grad=True)
-            value = {"entropy": d.entropy, "mean": lambda: d.mean, "variance": lambda: d.variance}[name]()
+            value = {"entropy": d.entropy(), "mean": d.mean, "variance": d.variance}[name]
             value.backward()
             g_mu, g_sg = R.grad(ref_fn, m, s, l, h)
             # natural scales: 1 for entropy and mean, var/sigma for the variance
@@ -145,8 +150,8 @@ def test_everything_finite_and_samples_inside(dtype):
     torch.manual_seed(0)
     for (lo, hi), mu, sg in GRID:
         outputs = {
-            "log_prob": lambda d: d.log_prob(points(lo, hi, dtype)),
-            "cdf": lambda d: d.cdf(points(lo, hi, dtype)),
+            "log_prob": lambda d, lo=lo, hi=hi: d.log_prob(points(lo, hi, dtype)),
+            "cdf": lambda d, lo=lo, hi=hi: d.cdf(points(lo, hi, dtype)),
             "icdf": lambda d: d.icdf(torch.tensor(QS, dtype=dtype)),
             "rsample": lambda d: d.rsample((256,)),
             "entropy": lambda d: d.entropy(),
@@ -184,8 +189,16 @@ def test_icdf_inverts_cdf():
             assert torch.allclose(d.cdf(x), p, atol=1e-8), (mu, sg, lo)
 
 
-KS_CASES = [(0.0, 0.5, -1.0, 1.0), (1.0, 0.5, -1.0, 1.0), (0.9, 0.05, -1.0, 1.0), (3.0, 1.0, -1.0, 1.0),
-            (10.0, 1e-3, -1.0, 1.0), (-10.0, 1.0, 4.0, 4.5), (0.0, 1e3, -1.0, 1.0), (4.2, 1e-2, 4.0, 4.5)]
+KS_CASES = [
+    (0.0, 0.5, -1.0, 1.0),
+    (1.0, 0.5, -1.0, 1.0),
+    (0.9, 0.05, -1.0, 1.0),
+    (3.0, 1.0, -1.0, 1.0),
+    (10.0, 1e-3, -1.0, 1.0),
+    (-10.0, 1.0, 4.0, 4.5),
+    (0.0, 1e3, -1.0, 1.0),
+    (4.2, 1e-2, 4.0, 4.5),
+]
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -212,8 +225,12 @@ def test_samples_pass_ks_against_exact_cdf(dtype):
             if mu == 10.0:
                 dist = ((hi - x.double()) / sg).numpy()
                 c = -b
-                pvals.append(st.kstest(dist, lambda y: -np.expm1(-c * y - y * y / 2)
-                                       / -np.expm1(-c * (hi - lo) / sg)).pvalue)
+                pvals.append(
+                    st.kstest(
+                        dist,
+                        lambda y, c=c, w=(hi - lo) / sg: -np.expm1(-c * y - y * y / 2) / -np.expm1(-c * w),
+                    ).pvalue
+                )
             else:
                 pvals.append(st.kstest(x.double().numpy(), st.truncnorm(a, b, loc=mu, scale=sg).cdf).pvalue)
     pvals = np.array(pvals)
@@ -225,8 +242,9 @@ def test_float32_tail_samples_stay_on_the_representable_grid():
     d = TruncatedNormal(torch.tensor(10.0), torch.tensor(1e-3), -1.0, 1.0)
     x = d.sample((1000,))
     assert ((x <= 1.0) & (x >= 1.0 - 1e-5)).all()
-    ref = TruncatedNormal(torch.tensor(10.0, dtype=torch.float64), torch.tensor(1e-3, dtype=torch.float64),
-                          -1.0, 1.0)
+    ref = TruncatedNormal(
+        torch.tensor(10.0, dtype=torch.float64), torch.tensor(1e-3, dtype=torch.float64), -1.0, 1.0
+    )
     assert abs(x.double().mean() - ref.mean) < 1e-6
 
 
@@ -239,21 +257,28 @@ def test_distribution_conventions():
     assert d.support.check(torch.tensor(0.99)).all() and not d.support.check(torch.tensor(1.01)).any()
     e = d.expand((2, 3, 4))
     assert e.batch_shape == (2, 3, 4) and torch.allclose(e.mean, d.mean.expand(2, 3, 4))
-    assert torch.equal(TruncatedNormal(torch.tensor([2.0, -0.3]), torch.tensor([1.0, 1.0]), -1.0, 1.0).mode,
-                       torch.tensor([1.0, -0.3]))
+    assert torch.equal(
+        TruncatedNormal(torch.tensor([2.0, -0.3]), torch.tensor([1.0, 1.0]), -1.0, 1.0).mode,
+        torch.tensor([1.0, -0.3]),
+    )
     with pytest.raises(ValueError):
         TruncatedNormal(torch.tensor(0.0), torch.tensor(-1.0), -1.0, 1.0, validate_args=True)
     with pytest.raises(ValueError):
         TruncatedNormal(torch.tensor(0.0), torch.tensor(1.0), 1.0, -1.0, validate_args=True)
     with pytest.raises(ValueError):
         TruncatedNormal(torch.tensor(0.0), torch.tensor(1.0), -1.0, 1.0, validate_args=True).log_prob(
-            torch.tensor(3.0))
+            torch.tensor(3.0)
+        )
 
 
 def test_entropy_matches_monte_carlo_of_minus_log_prob():
     torch.manual_seed(1)
-    d = TruncatedNormal(torch.tensor([0.0, 0.8, 0.99], dtype=torch.float64),
-                        torch.tensor([0.5, 0.3, 0.05], dtype=torch.float64), -1.0, 1.0)
+    d = TruncatedNormal(
+        torch.tensor([0.0, 0.8, 0.99], dtype=torch.float64),
+        torch.tensor([0.5, 0.3, 0.05], dtype=torch.float64),
+        -1.0,
+        1.0,
+    )
     x = d.sample((200000,))
     mc = -d.log_prob(x).mean(0)
     se = d.log_prob(x).std(0) / math.sqrt(x.shape[0])
@@ -291,8 +316,13 @@ def test_textbook_formula_fails_where_we_do_not():
 
 
 @settings(max_examples=150, deadline=None)
-@given(mu=hs.floats(-10, 10), log_sigma=hs.floats(math.log(1e-4), math.log(1e3)),
-       lo=hs.floats(-5, 5), width=hs.floats(0.05, 5), q=hs.floats(0, 1))
+@given(
+    mu=hs.floats(-10, 10),
+    log_sigma=hs.floats(math.log(1e-4), math.log(1e3)),
+    lo=hs.floats(-5, 5),
+    width=hs.floats(0.05, 5),
+    q=hs.floats(0, 1),
+)
 def test_property_random_parameters(mu, log_sigma, lo, width, q):
     sg = math.exp(log_sigma)
     # the float32 distribution holds float32 bounds: give the float64 reference the same
@@ -320,7 +350,7 @@ def test_fast_path_agrees_with_general_path(dtype):
     import truncated_normal as P
 
     torch.manual_seed(3)
-    loc = (torch.rand(200, dtype=dtype) * 2 - 1)
+    loc = torch.rand(200, dtype=dtype) * 2 - 1
     scale = torch.exp(torch.empty(200, dtype=dtype).uniform_(math.log(1e-4), math.log(1e3)))
     low, high = torch.full_like(loc, -1.0), torch.full_like(loc, 1.0)
     x = TruncatedNormal(loc, scale, -1.0, 1.0).sample()
@@ -340,14 +370,18 @@ def test_fast_path_agrees_with_general_path(dtype):
     for a, b in zip(gf, gg):
         # gradients are O(1/scale): judge them on that scale
         assert ((a - b).abs() <= g_tol * (b.abs() + (1 / scale).clamp(min=1))).all()
-    f, g, gf, gg = both(lambda lo, sc, v: P._Kernel.apply(P._kf_entropy, lo, sc, low, high, v),
-                        P._k_entropy, torch.zeros((), dtype=dtype))
+    f, g, gf, gg = both(
+        lambda lo, sc, v: P._Kernel.apply(P._kf_entropy, lo, sc, low, high, v),
+        P._k_entropy,
+        torch.zeros((), dtype=dtype),
+    )
     assert torch.allclose(f, g, atol=lp_tol)
     for a, b in zip(gf, gg):
         # gradients are O(1/scale): judge them on that scale
         assert ((a - b).abs() <= g_tol * (b.abs() + (1 / scale).clamp(min=1))).all()
-    f, g, gf, gg = both(lambda lo, sc, v: P._Kernel.apply(P._kf_rsample, lo, sc, low, high, v),
-                        P._k_rsample, u)
+    f, g, gf, gg = both(
+        lambda lo, sc, v: P._Kernel.apply(P._kf_rsample, lo, sc, low, high, v), P._k_rsample, u
+    )
     assert torch.allclose(f, g, atol=1e-5 if dtype == torch.float32 else 1e-10)
     for a, b in zip(gf, gg):
         assert torch.allclose(a, b, rtol=1e-3 if dtype == torch.float32 else 1e-6, atol=1e-3)
@@ -358,8 +392,9 @@ def test_log_prob_gradients_exact_when_nearly_uniform():
     1e-4 off, relative to the gradient's size); within 1e-10 of it against mpmath, both paths (loc
     inside the bounds and outside)."""
     worst = 0.0
-    for (lo, hi), mu, sg in itertools.product([(4.0, 4.5), (-1.0, 1.0)], [-1.0, 0.0, 0.3, 4.2, 10.0],
-                                               [1e2, 1e3]):
+    for (lo, hi), mu, sg in itertools.product(
+        [(4.0, 4.5), (-1.0, 1.0)], [-1.0, 0.0, 0.3, 4.2, 10.0], [1e2, 1e3]
+    ):
         m, s, l, h = R.mpf(mu, sg, lo, hi)
         for q in (0.0, 0.1, 0.5, 0.9, 1.0):
             x = lo + (hi - lo) * q
