@@ -1,6 +1,7 @@
 """--track (Weights & Biases, offline here) and --capture-video (gymnasium's RecordVideo, headless MuJoCo)."""
 
 import contextlib
+import importlib.util
 import io
 import json
 import os
@@ -130,7 +131,10 @@ def test_capture_video_records_env_0_on_cleanrls_schedule(tmp_path, no_mujoco_gl
 
 
 def test_capture_video_errors_name_the_fix(tmp_path, monkeypatch):
-    with pytest.raises(pc.ConfigError, match="ToyTarget-v0 renders no rgb_array frames"):
+    # README's install has no encoder: then that is what the message names first
+    no_encoder = importlib.util.find_spec("moviepy") is None
+    expected = "--capture-video needs moviepy" if no_encoder else "ToyTarget-v0 renders no rgb_array frames"
+    with pytest.raises(pc.ConfigError, match=expected):
         train_quietly(env="ToyTarget-v0", capture_video=True, logdir=str(tmp_path), **TOY)
     with pytest.raises(pc.ConfigError, match="--env-backend gym, or .*evaluate.py RUN_DIR --capture-video"):
         envlib.make_envs("HalfCheetah-v4", 2, 0.99, "envpool", video_dir=str(tmp_path))
