@@ -4,13 +4,16 @@
     bash run_sweep.sh ablation-k --dry-run     # list the runs and their count
     bash run_sweep.sh table1 --envs Hopper-v4 --seeds 1-3 -- --num-steps 128
     bash run_sweep.sh table1 --backend ray --address HEAD:6379 --logdir /shared/runs
+    bash run_sweep.sh table1 --pack 1 -j 2     # one trainer process per seed
 
-Each run is one trainer process in its own directory LOGDIR/<env>__<variant>__s<seed>,
-named only by its settings, so rerunning a sweep skips what is complete and redoes
-anything else (variants.incomplete_reason), keeping the old directory in LOGDIR/aside/.
-Arguments after `--` go to every trainer call and into the run names. The runs
-go to child processes here (the local backend) or to Ray tasks on a cluster (--backend
-ray, `pip install -e ".[ray]"`), which run each the same way on the node Ray picks.
+Each run (one seed) has its own directory LOGDIR/<env>__<variant>__s<seed>, named only
+by its settings, so rerunning a sweep skips what is complete and redoes anything else
+(variants.incomplete_reason), keeping the old directory in LOGDIR/aside/. One trainer
+process trains up to --pack consecutive seeds of a cell (`--seed 1 --num-seeds 5`), still
+one directory and one result per seed; --pack 1 gives every run a process of its own.
+Arguments after `--` go to every trainer call and into the run names. The trainers run
+as child processes here (the local backend) or in Ray tasks on a cluster (--backend ray,
+`pip install -e ".[ray]"`), which run each the same way on the node Ray picks.
 """
 
 from __future__ import annotations
@@ -50,6 +53,10 @@ ROOT = Path(__file__).resolve().parent
 DEFAULT_TIMESTEPS = 1_000_000  # CleanRL's ppo_continuous_action default; the paper gives no budget
 TRAINER_ENV_VAR = "TGPPO_TRAINER"  # lets tests (or a cluster wrapper) swap the trainer command
 GRACE_SECONDS = 15.0  # after Ctrl-C, time a trainer gets to write its "interrupted" summary
+# Seeds per trainer process. 5 divides every preset's seeds (10 MuJoCo, 5 high-dim), so no pack is a
+# ragged remainder (8 would make 8 + 2); it shares a process's start-up and per-step overhead among 5
+# seeds while table1 still makes 96 processes, enough to fill a 96-CPU cluster; a crash costs <= 5 seeds.
+DEFAULT_PACK = 5
 
 
 # --------------------------------------------------------------------------- tasks
@@ -188,12 +195,24 @@ class RunSpec:
     extra: tuple[str, ...] = ()  # trainer arguments after `--`, passed as they are
 
     @property
-    def run_id(self) -> str:
+    def name_pattern(self) -> str:
+        """The run ids of this spec's cell, with `{seed}` for the seed: a packed trainer's --exp-name,
+        which it formats per seed. Braces of the env id are doubled, so formatting gives them back."""
         variant = variant_name(
             self.method, self.sigma_init, self.k, self.d_min, self.total_timesteps, DEFAULT_TIMESTEPS
         )
         variant = "_".join([variant, *passthrough_names(list(self.extra))])
-        return f"{self.env.replace('/', '-')}__{variant}__s{self.seed}"
+        env = self.env.replace("/", "-").replace("{", "{{").replace("}", "}}")
+        return f"{env}__{variant}__s{{seed}}"
+
+    @property
+    def run_id(self) -> str:
+        return self.name_pattern.format(seed=self.seed)
+
+    @property
+    def cell(self) -> RunSpec:
+        """What the seeds of one cell share: the spec with seed 0."""
+        return replace(self, seed=0)
 
     def settings(self) -> dict:
         """What the run's summary.json must say for the run to be this spec's (variants.SETTINGS)."""
@@ -203,19 +222,22 @@ class RunSpec:
             "sigma_init": self.sigma_init, "k": self.k, "d_min": self.d_min, "ent_coef": m.ent_coef,
         }  # fmt: skip
 
-    def trainer_args(self, logdir: Path) -> list[str]:
+    def trainer_args(self, logdir: Path, num_seeds: int = 1) -> list[str]:
+        """The trainer's arguments for this run, or for seeds seed..seed+num_seeds-1 of its cell in one
+        process; with one seed, no --num-seeds and a plain --exp-name, as the trainer had before packs."""
         m = METHODS[self.method]
+        packed = ["--num-seeds", str(num_seeds)] if num_seeds > 1 else []
         return [
             "--env", self.env,
             "--policy", m.policy,
-            "--seed", str(self.seed),
+            "--seed", str(self.seed), *packed,
             "--total-timesteps", str(self.total_timesteps),
             "--sigma-init", f"{self.sigma_init:g}",
             "--k", f"{self.k:g}",
             "--d-min", f"{self.d_min:g}",
             "--ent-coef", f"{m.ent_coef:g}",
             "--logdir", str(logdir),
-            "--exp-name", self.run_id,
+            "--exp-name", self.name_pattern if packed else self.run_id,
             *self.extra,
         ]  # fmt: skip
 
@@ -236,14 +258,52 @@ def expand(preset: Preset, envs: list[str], total_timesteps: int, extra: tuple =
     return list(dict.fromkeys(specs))  # drop duplicates, keep order
 
 
+@dataclass(frozen=True)
+class Pack:
+    """Consecutive seeds of one cell, trained by one trainer process; each seed keeps its own run
+    directory, status and Result, so resume and the report stay per seed."""
+
+    specs: tuple[RunSpec, ...]
+
+    @property
+    def name(self) -> str:
+        """The run id with the seed range for its seed, `..._s1-5`; a one-seed pack's is the run id."""
+        first, last = self.specs[0].seed, self.specs[-1].seed
+        return self.specs[0].name_pattern.format(seed=first if first == last else f"{first}-{last}")
+
+    def trainer_args(self, logdir: Path) -> list[str]:
+        return self.specs[0].trainer_args(logdir, num_seeds=len(self.specs))
+
+
+def make_packs(specs: list[RunSpec], size: int) -> list[Pack]:
+    """The specs as packs of up to `size`: per cell, the maximal runs of consecutive seeds (a packed
+    trainer trains a range), cut into chunks of `size` from the lowest seed. Ordered by each pack's
+    first spec in `specs`, so expand's order (low seeds of every cell first) carries over."""
+    order = {s: i for i, s in enumerate(specs)}
+    cells: dict[RunSpec, list[RunSpec]] = {}
+    for s in specs:
+        cells.setdefault(s.cell, []).append(s)
+    packs = []
+    for seeds in cells.values():
+        chunk: list[RunSpec] = []
+        for s in sorted(seeds, key=lambda s: s.seed):
+            if chunk and (s.seed != chunk[-1].seed + 1 or len(chunk) == size):
+                packs.append(Pack(tuple(chunk)))
+                chunk = []
+            chunk.append(s)
+        packs.append(Pack(tuple(chunk)))
+    return sorted(packs, key=lambda p: order[p.specs[0]])
+
+
 def run_dir(logdir: Path, spec: RunSpec) -> Path:
     """Where the trainer writes a run: --logdir joined with --exp-name."""
     return logdir / spec.run_id
 
 
-def log_path(logdir: Path, spec: RunSpec) -> Path:
-    # Outside the run directory, so clearing a stale run keeps the log of its failure.
-    return logdir / "logs" / f"{spec.run_id}.log"
+def log_path(logdir: Path, spec: RunSpec | Pack) -> Path:
+    """A run's log, or its pack's, which all the pack's seeds share (one process, one output).
+    Outside the run directory, so clearing a stale run keeps the log of its failure."""
+    return logdir / "logs" / f"{spec.name if isinstance(spec, Pack) else spec.run_id}.log"
 
 
 def why_incomplete(logdir: Path, spec: RunSpec) -> str | None:
@@ -309,12 +369,16 @@ class Result:
     detail: str = ""
 
 
-class LocalBackend:
-    """Runs one spec as a child process on this machine.
+def not_started(logdir: Path, pack: Pack) -> list[Result]:
+    return [Result(s, "interrupted", log_path(logdir, pack), detail="not started") for s in pack.specs]
 
-    A backend is `run(spec) -> Result` (called from worker threads), `interrupt()` (stop
+
+class LocalBackend:
+    """Runs a pack (one spec, or consecutive seeds of one cell) as a child process on this machine.
+
+    A backend is `run(pack) -> [Result per seed]` (called from worker threads), `interrupt()` (stop
     the runs, each with a grace time to write its summary), `kill()` (stop them now) and
-    `close()`; RayBackend is the other one. The grid and the resume logic are run_all's.
+    `close()`; RayBackend is the other one. The grid, the packs and the resume logic are run_all's.
     """
 
     def __init__(self, trainer: list[str], logdir: Path):
@@ -323,22 +387,44 @@ class LocalBackend:
         self._procs: dict[int, subprocess.Popen] = {}
         self._lock = threading.Lock()
 
-    def run(self, spec: RunSpec) -> Result:
-        log = log_path(self.logdir, spec)
+    def run(self, pack: Pack) -> list[Result]:
         if self.stopping.is_set():
-            return Result(spec, "interrupted", log, detail="not started")
+            return not_started(self.logdir, pack)
+        results, ready, asides = [], [], {}
+        # Each seed's directory on its own: a busy or unwritable one fails only its seed.
+        for spec in pack.specs:
+            t0 = time.time()
+            try:
+                asides[spec] = set_aside(self.logdir, spec)
+                ready.append(spec)
+            except RunBusy as e:
+                results.append(Result(spec, "failed", log_path(self.logdir, spec), detail=str(e)))
+            except OSError as e:  # read-only logdir, full disk: the other seeds and runs go on
+                results.append(Result(spec, "failed", log_path(self.logdir, spec), time.time() - t0,
+                                      f"{type(e).__name__}: {e}"))  # fmt: skip
+        for part in make_packs(ready, len(pack.specs)):  # a failed seed splits the range it was in
+            results += self._run_pack(part, asides)
+        return results
+
+    def _run_pack(self, pack: Pack, asides: dict) -> list[Result]:
+        log = log_path(self.logdir, pack)
         t0 = time.time()
         try:
-            rc = self._start_and_wait(spec, log)
-        except RunBusy as e:
-            return Result(spec, "failed", log, detail=str(e))
-        except OSError as e:  # this run's filesystem step failed (read-only logdir, full disk); others go on
-            return Result(spec, "failed", log, time.time() - t0, f"{type(e).__name__}: {e}")
-        seconds = time.time() - t0
+            rc = self._start_and_wait(pack, log, asides)
+        except OSError as e:  # the log could not be written: the pack's seeds fail, others go on
+            detail = f"{type(e).__name__}: {e}"
+            return [Result(s, "failed", log, time.time() - t0, detail) for s in pack.specs]
         if rc is None:
-            return Result(spec, "interrupted", log, detail="not started")
+            return not_started(self.logdir, pack)
+        seconds = time.time() - t0
+        return [self._result(s, rc, log, seconds, packed=len(pack.specs) > 1) for s in pack.specs]
+
+    def _result(self, spec: RunSpec, rc: int, log: Path, seconds: float, packed: bool) -> Result:
+        """The seed's status from its summary and the exit code of its process. A packed process's exit
+        code is its seeds' together (0 only if all completed), so there a seed's complete summary is its
+        own word; a lone run also needs exit code 0, as before packs."""
         why = why_incomplete(self.logdir, spec)
-        if rc == 0 and why is None:
+        if why is None and (rc == 0 or packed):
             return Result(spec, "done", log, seconds)
         try:
             summary = read_summary(run_dir(self.logdir, spec))
@@ -354,16 +440,16 @@ class LocalBackend:
             return Result(spec, "failed", log, seconds, f"exit code {rc}" + (f", {error}" if error else ""))
         return Result(spec, "failed", log, seconds, f"exit code 0 but {why}")
 
-    def _start_and_wait(self, spec: RunSpec, log: Path) -> int | None:
+    def _start_and_wait(self, pack: Pack, log: Path, asides: dict) -> int | None:
         """The trainer's exit code, or None if the sweep stopped before it started."""
-        aside = set_aside(self.logdir, spec)
-        cmd = self.trainer + spec.trainer_args(self.logdir)
-        # One torch/BLAS thread per run: the workers already fill the cores.
+        cmd = self.trainer + pack.trainer_args(self.logdir)
+        # One torch/BLAS thread per trainer: the workers already fill the cores.
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "a") as f:
-            if aside:
-                f.write(f"--- the previous {run_dir(self.logdir, spec).name} is kept as {aside}\n")
+            for spec in pack.specs:
+                if asides.get(spec):
+                    f.write(f"--- the previous {run_dir(self.logdir, spec).name} is kept as {asides[spec]}\n")
             f.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
             f.flush()
             with self._lock:  # so that interrupt() sees every process started before it
@@ -415,8 +501,8 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def run_on_node(trainer: list[str], logdir: Path, spec: RunSpec) -> Result:
-    """A Ray task's body: one run through a LocalBackend on the node that got the task.
+def run_on_node(trainer: list[str], logdir: Path, pack: Pack) -> list[Result]:
+    """A Ray task's body: one pack through a LocalBackend on the node that got the task.
 
     Ray's cancel (the sweep's Ctrl-C) raises KeyboardInterrupt in the task only between
     Python bytecodes, never inside a blocking wait for the trainer, so the run waits in a
@@ -428,7 +514,7 @@ def run_on_node(trainer: list[str], logdir: Path, spec: RunSpec) -> Result:
         # Ray's workers block SIGINT, and a child inherits the signal mask of the thread that
         # starts it: unblocked, the trainer gets the SIGINT that makes it write its summary.
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        return backend.run(spec)
+        return backend.run(pack)
 
     pool = cf.ThreadPoolExecutor(max_workers=1)
     future = pool.submit(run)
@@ -442,10 +528,11 @@ def run_on_node(trainer: list[str], logdir: Path, spec: RunSpec) -> Result:
 
 
 class RayBackend:
-    """Runs each spec as a Ray task of one CPU, on an existing cluster (`address`) or on a
-    local Ray instance of `num_cpus` CPUs that it starts (and stops in close()).
+    """Runs each pack as a Ray task of one CPU (a packed trainer is one process with one torch thread),
+    on an existing cluster (`address`) or on a local Ray instance of `num_cpus` CPUs that it starts
+    (and stops in close()).
 
-    The task runs the spec as LocalBackend does (run_on_node), so logs, run directories and
+    The task runs the pack as LocalBackend does (run_on_node), so logs, run directories and
     results are the same; every node needs this repo and its Python environment at the same
     paths as here, and --logdir on a filesystem that all nodes and this machine share (the
     nodes write the runs, this process reads them to resume and to report).
@@ -471,20 +558,21 @@ class RayBackend:
     def cpus(self) -> int:
         return int(self.ray.cluster_resources().get("CPU", 1))
 
-    def run(self, spec: RunSpec) -> Result:
-        log = log_path(self.logdir, spec)
+    def run(self, pack: Pack) -> list[Result]:
+        log = log_path(self.logdir, pack)
         with self._lock:  # so that interrupt() cancels every task submitted before it
             if self.stopping.is_set():
-                return Result(spec, "interrupted", log, detail="not started")
-            ref = self._task.remote(self.trainer, self.logdir, spec)
+                return not_started(self.logdir, pack)
+            ref = self._task.remote(self.trainer, self.logdir, pack)
             self._refs.add(ref)
         t0 = time.time()
         try:
             return self.ray.get(ref)
         except self.ray.exceptions.TaskCancelledError:  # cancelled before a node started it
-            return Result(spec, "interrupted", log, detail="not started")
+            return not_started(self.logdir, pack)
         except self.ray.exceptions.RayError as e:  # the task itself failed: a worker or node died
-            return Result(spec, "failed", log, time.time() - t0, f"ray task failed: {type(e).__name__}")
+            detail = f"ray task failed: {type(e).__name__}"
+            return [Result(s, "failed", log, time.time() - t0, detail) for s in pack.specs]
         finally:
             with self._lock:
                 self._refs.discard(ref)
@@ -511,55 +599,65 @@ def hms(seconds: float) -> str:
     return f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 
-def eta_seconds(finished: list[Result], left: list[RunSpec], workers: int) -> float | None:
+def eta_seconds(finished: list[Result], left: list[RunSpec], workers: int, in_flight: int | None = None
+                ) -> float | None:  # fmt: skip
     """Time until the runs `left` (not yet finished, those in flight included) are done: their steps over
     the sweep's throughput, the steps/s of one run (the done runs' steps over their seconds) times the
-    workers that still have a run (no more than the runs left). None until a run of this sweep is done.
-    Runs in flight count whole, so the estimate errs long by up to one run's time over the workers."""
+    runs in flight: `in_flight` (the seeds of the packs running), by default the workers that still have
+    a run (no more than the runs left). A packed run's seconds are its process's, so its steps/s is its
+    share of that process's. None until a run of this sweep is done. Runs in flight count whole, so the
+    estimate errs long by up to one process's time over the workers."""
     done = [r for r in finished if r.status == "done" and r.seconds > 0]
     if not done:
         return None
     if not left:
         return 0.0
     steps_per_second = sum(r.spec.total_timesteps for r in done) / sum(r.seconds for r in done)
-    return sum(s.total_timesteps for s in left) / (steps_per_second * min(workers, len(left)))
+    in_flight = min(workers, len(left)) if in_flight is None else in_flight
+    return sum(s.total_timesteps for s in left) / (steps_per_second * in_flight)
 
 
 def progress_line(r: Result, finished: list[Result], total: int, left: list[RunSpec], workers: int,
-                  elapsed: float) -> str:  # fmt: skip
+                  elapsed: float, in_flight: int | None = None) -> str:  # fmt: skip
     """`[n/N] status: run_id (Xs) | elapsed HH:MM:SS | ETA ~HH:MM:SS` after result r, the last of
     `finished` (this sweep's results so far, skipped runs included)."""
-    eta = eta_seconds(finished, left, workers)
+    eta = eta_seconds(finished, left, workers, in_flight)
     detail = f" {r.detail}" if r.detail else ""
     return (f"[{len(finished)}/{total}] {r.status}: {r.spec.run_id} ({r.seconds:.0f}s){detail} "
             f"| elapsed {hms(elapsed)} | ETA {'n/a' if eta is None else '~' + hms(eta)}")  # fmt: skip
 
 
-def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic) -> list[Result]:
-    """The specs not yet complete, on `workers` threads that each hand one run at a time to
-    the backend; a KeyboardInterrupt stops them all."""
+def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic,
+            pack: int = 1) -> list[Result]:  # fmt: skip
+    """The specs not yet complete, in packs of up to `pack` seeds (make_packs), on `workers` threads
+    that each hand one pack at a time to the backend; a KeyboardInterrupt stops them all."""
     start = clock()
-    results: list[Result] = []
-    todo = []
-    for spec in specs:
-        if is_complete(backend.logdir, spec):
-            results.append(Result(spec, "skipped", log_path(backend.logdir, spec)))
-        else:
-            todo.append(spec)
-    log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers")
+    complete = {s for s in specs if is_complete(backend.logdir, s)}
+    results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in specs if s in complete]
+    todo = [s for s in specs if s not in complete]
+    packs = make_packs(todo, pack)
+    processes = f" ({len(packs)} processes of up to {pack} seeds)" if len(packs) < len(todo) else ""
+    log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers"
+        + processes)  # fmt: skip
     pool = cf.ThreadPoolExecutor(max_workers=workers)
-    futures = {pool.submit(backend.run, s): s for s in todo}
+    futures = {pool.submit(backend.run, p): p for p in packs}
     pending = set(futures)
     left = dict.fromkeys(todo)  # the runs not yet finished, in order
+    running = dict.fromkeys(packs)  # the packs not yet finished: the pool runs the first `workers`
     try:
         while pending:
             # A timeout keeps the main thread able to take KeyboardInterrupt.
             finished, pending = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
             for fut in finished:
-                r = fut.result()
-                results.append(r)
-                left.pop(r.spec, None)
-                log(progress_line(r, results, len(specs), list(left), workers, clock() - start))
+                running.pop(futures[fut])
+                in_flight = sum(len(p.specs) for p in list(running)[:workers])
+                pack_results = fut.result()
+                for r in pack_results:  # all of them have finished: none is left for the ETA
+                    left.pop(r.spec, None)
+                for r in pack_results:
+                    results.append(r)
+                    elapsed = clock() - start
+                    log(progress_line(r, results, len(specs), list(left), workers, elapsed, in_flight))
     except KeyboardInterrupt:
         log("\ninterrupted: stopping running trainers ...")
         # A second Ctrl-C skips the grace time instead of orphaning the runs.
@@ -569,17 +667,7 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
             fut.cancel()
         pool.shutdown(wait=True)
         for fut in pending:
-            if fut.cancelled():
-                results.append(
-                    Result(
-                        futures[fut],
-                        "interrupted",
-                        log_path(backend.logdir, futures[fut]),
-                        detail="not started",
-                    )
-                )
-            else:
-                results.append(fut.result())
+            results += not_started(backend.logdir, futures[fut]) if fut.cancelled() else fut.result()
     pool.shutdown(wait=True)
     return results
 
@@ -617,6 +705,13 @@ def parse_list(text: str, cast=str) -> list:
     return out
 
 
+def pack_size(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} seeds: use 1 or more (1: one trainer process per run)")
+    return n
+
+
 def default_workers() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -635,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-j",
         "--jobs",
         type=int,
-        help="parallel runs (default: the cores here; with --backend ray, the cluster's CPUs; "
+        help="parallel trainer processes (default: the cores here; with --backend ray, the cluster's CPUs; "
         "the local Ray instance that --backend ray starts without --address gets -j CPUs)",
     )
     p.add_argument("--envs", help="comma-separated env ids instead of the preset's")
@@ -649,7 +744,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--logdir", type=Path, default=ROOT / "runs", help="default: runs/ in the repo, shared by all presets"
     )
-    p.add_argument("--dry-run", action="store_true", help="print the runs and their count, run nothing")
+    p.add_argument(
+        "--pack",
+        type=pack_size,
+        default=DEFAULT_PACK,
+        metavar="N",
+        help=f"train up to N consecutive seeds of a cell in one trainer process (default {DEFAULT_PACK}); "
+        "1: one process per run",
+    )
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the trainer commands, count runs and processes; run nothing")  # fmt: skip
     p.add_argument(
         "--backend",
         choices=["local", "ray"],
@@ -703,12 +807,14 @@ def main(argv: list[str] | None = None) -> int:
     logdir = args.logdir.resolve()
     trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
     if args.dry_run:
-        complete = 0
-        for s in specs:
-            done = is_complete(logdir, s)
-            complete += done
-            print(("[complete] " if done else "") + shlex.join(trainer + s.trainer_args(logdir)))
-        print(f"{len(specs)} runs ({complete} complete, {len(specs) - complete} to run)")
+        # Each complete run, then each pack, at the place of its first run in the grid.
+        complete = [Pack((s,)) for s in specs if is_complete(logdir, s)]
+        packs = make_packs([s for s in specs if Pack((s,)) not in complete], args.pack)
+        order = {s: i for i, s in enumerate(specs)}
+        for p in sorted(complete + packs, key=lambda p: order[p.specs[0]]):
+            print(("[complete] " if p in complete else "") + shlex.join(trainer + p.trainer_args(logdir)))
+        todo, processes = len(specs) - len(complete), len(packs)
+        print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes} trainer processes)")
         return 0
     if args.address and args.backend != "ray":
         raise SystemExit("--address is for --backend ray")
@@ -723,7 +829,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        results = run_all(specs, backend, max(1, jobs))
+        results = run_all(specs, backend, max(1, jobs), pack=args.pack)
     finally:
         backend.close()
     return report(results)

@@ -1,9 +1,11 @@
-"""Stands in for ppo_continuous.py in the sweep tests: takes the same flags, locks its run directory as
-the trainer does, and writes a complete run in a blink. Environment switches, each a list of seeds:
-FAKE_FAIL_SEEDS="2,3" exits 1 after writing a failed summary, as the trainer on an error;
-FAKE_DIVERGE_SEEDS writes a diverged summary and exits 1, as the trainer on a non-finite update;
+"""Stands in for ppo_continuous.py in the sweep tests: takes the same flags, locks its run directories as
+the trainer does, and writes complete runs in a blink. `--seed s0 --num-seeds S` trains seeds s0..s0+S-1
+in one process, as the trainer's packs: with S > 1, --exp-name must hold `{seed}`, formatted per seed into
+each seed's run directory, and the exit code is 0 only if every seed completed. Environment switches, each
+a list of seeds: FAKE_FAIL_SEEDS="2,3" writes a failed summary (exit 1), as the trainer on an error;
+FAKE_DIVERGE_SEEDS writes a diverged summary (exit 1), as the trainer on a non-finite update;
 FAKE_SIGTERM_SEEDS sends itself SIGTERM, as a scheduler would. FAKE_SLEEP=N sleeps N s first.
-SIGINT and SIGTERM write an interrupted summary
+SIGINT and SIGTERM write an interrupted summary for each seed not yet written
 and exit 128 + the signal, as the real trainer does."""
 
 import argparse
@@ -23,40 +25,57 @@ for flag in ["--env", "--policy", "--logdir", "--exp-name"]:
     p.add_argument(flag)
 for flag in ["--seed", "--total-timesteps"]:
     p.add_argument(flag, type=int)
+p.add_argument("--num-seeds", type=int, default=1)
 for flag in ["--sigma-init", "--k", "--d-min", "--ent-coef"]:
     p.add_argument(flag, type=float)
 a, _ = p.parse_known_args()
-run = Path(a.logdir) / a.exp_name
-FIELDS = ["env", "policy", "seed", "sigma_init", "k", "d_min", "ent_coef", "total_timesteps"]
+if a.num_seeds > 1 and "{seed}" not in a.exp_name:
+    sys.exit(f"error: --num-seeds {a.num_seeds} needs {{seed}} in --exp-name, got {a.exp_name!r}")
+seeds = range(a.seed, a.seed + a.num_seeds)
+runs = {s: Path(a.logdir) / (a.exp_name.format(seed=s) if a.num_seeds > 1 else a.exp_name) for s in seeds}
+FIELDS = ["env", "policy", "sigma_init", "k", "d_min", "ent_coef", "total_timesteps"]
 kw = {k: getattr(a, k) for k in FIELDS}
+written = set()  # seeds whose summary is written: an interrupt leaves them as they are
 
 
-def switched(name: str) -> bool:
-    return str(a.seed) in os.environ.get(name, "").split(",")
+def write(seed, **status):
+    write_run(runs[seed], seed=seed, **kw, **status)
+    written.add(seed)
+
+
+def switched(name: str, seed: int) -> bool:
+    return str(seed) in os.environ.get(name, "").split(",")
 
 
 def interrupted(signum, frame):
-    for s in (signal.SIGINT, signal.SIGTERM):  # one summary, even if a second signal follows
+    for s in (signal.SIGINT, signal.SIGTERM):  # one summary a seed, even if a second signal follows
         signal.signal(s, signal.SIG_IGN)
-    write_run(run, status="interrupted", signal=signal.Signals(signum).name, **kw)
+    for seed in seeds:
+        if seed not in written:
+            write(seed, status="interrupted", signal=signal.Signals(signum).name)
     sys.exit(128 + signum)
 
 
-run.mkdir(parents=True, exist_ok=True)
-lock = lock_run_dir(run)  # held until exit
+locks = []  # held until exit, one per seed's directory
+for run in runs.values():
+    run.mkdir(parents=True, exist_ok=True)
+    locks.append(lock_run_dir(run))
 signal.signal(signal.SIGINT, interrupted)
 signal.signal(signal.SIGTERM, interrupted)
 threads = os.environ.get("OMP_NUM_THREADS")
 print("fake trainer", a.exp_name, "pid", os.getpid(), "OMP_NUM_THREADS =", threads, flush=True)
 time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
-if switched("FAKE_SIGTERM_SEEDS"):
+if any(switched("FAKE_SIGTERM_SEEDS", s) for s in seeds):
     os.kill(os.getpid(), signal.SIGTERM)
-if switched("FAKE_FAIL_SEEDS"):
-    write_run(run, status="failed", error="RuntimeError: fake failure", **kw)
-    print("fake failure", file=sys.stderr)
-    sys.exit(1)
-if switched("FAKE_DIVERGE_SEEDS"):
-    where = {"quantity": "parameters", "update": 3, "global_step": 96}
-    write_run(run, status="diverged", diverged=where, **kw)
-    sys.exit("error: training diverged at update 3 (step 96): non-finite parameters")
-write_run(run, **kw)
+errors = []
+for seed in seeds:
+    if switched("FAKE_FAIL_SEEDS", seed):
+        write(seed, status="failed", error="RuntimeError: fake failure")
+        errors.append(f"fake failure of seed {seed}")
+    elif switched("FAKE_DIVERGE_SEEDS", seed):
+        write(seed, status="diverged", diverged={"quantity": "parameters", "update": 3, "global_step": 96})
+        errors.append(f"error: seed {seed}: training diverged at update 3 (step 96): non-finite parameters")
+    else:
+        write(seed)
+if errors:
+    sys.exit("\n".join(errors))

@@ -52,17 +52,18 @@ def test_highdim_counts_humanoidbench_only_where_installed(capsys, monkeypatch):
     assert any("humanoid_bench is not installed" in n for n in notes)
 
 
-def test_run_sweep_sh_table1_is_480_runs():
+@pytest.mark.parametrize("pack, processes", [([], 96), (["--pack", "1"], 480)])  # default: 5 seeds a process
+def test_run_sweep_sh_table1_is_480_runs(tmp_path, pack, processes):
     out = subprocess.run(
-        ["bash", str(ROOT / "run_sweep.sh"), "table1", "--dry-run"],
+        ["bash", str(ROOT / "run_sweep.sh"), "table1", "--dry-run", "--logdir", str(tmp_path), *pack],
         env=dict(os.environ, PYTHON=sys.executable),
         capture_output=True,
         text=True,
         check=True,
     )
     lines = out.stdout.strip().splitlines()
-    assert lines[-1].startswith("480 runs")
-    assert len(lines) == 481
+    assert lines[-1] == f"480 runs (0 complete, 480 to run in {processes} trainer processes)"
+    assert len(lines) == processes + 1
     assert "Pusher-v" in out.stderr  # says which Pusher and why
 
 
@@ -100,9 +101,12 @@ def test_shared_runs_have_one_name_across_presets():
     assert "Hopper-v4__sa-tgaussian__s1" in ids["table1"] & ids["ablation-k"] & ids["ablation-dmin"]
 
 
-def _sweep(logdir, *extra, env=None, **kw):
+def _sweep(logdir, *extra, env=None, pack=1, **kw):
+    """2 methods x seeds 1-2 with the fake trainer; a process per run unless `pack` says otherwise, so that
+    the tests written before packs check that --pack 1 is the sweep they were written for."""
     args = "table1 --envs ToyTarget-v0 --policies gaussian,tgaussian --seeds 1-2 --total-timesteps 256 -j 2"
-    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), *extra]
+    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), "--pack", str(pack)]
+    cmd += extra
     env = dict(os.environ, TGPPO_TRAINER=FAKE, **(env or {}))
     return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, **kw)
 
@@ -139,12 +143,12 @@ def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
     assert "0 done, 4 skipped" in third.stdout
 
 
-def _slow_sweep(logdir, **popen):
+def _slow_sweep(logdir, pack=1, **popen):
     """A sweep of 3 runs on 2 workers whose fake trainers sleep 60 s, returned with the trainers' pids
-    once both workers' trainers are up."""
+    once both workers' trainers are up (with --pack 2: seeds 1-2 in one, seed 3 in the other)."""
     args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
     proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir)],
+        [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), "--pack", str(pack)],
         env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
         **popen,
     )
@@ -376,7 +380,8 @@ def _ray_sweep(logdir, *args, env=None, **kw):
 
 def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, capsys):
     """The real trainer on the toy task as Ray tasks on an existing cluster (--address)."""
-    grid = ["--envs", "ToyTarget-v0,NoSuchEnv-v0", "--policies", "gaussian", "--seeds", "1-2"]
+    # --pack 1: the real trainer, which does not take --num-seeds until the trainer side of packs is merged.
+    grid = ["--envs", "ToyTarget-v0,NoSuchEnv-v0", "--policies", "gaussian", "--seeds", "1-2", "--pack", "1"]
     first = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, *TINY)
     assert first.returncode == 1, first.stdout + first.stderr
     assert "4 runs: 0 already complete, 4 to run with 2 workers" in first.stdout  # the cluster's 2 CPUs
@@ -410,6 +415,7 @@ def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_clust
     """Without --address the sweep starts (and stops) a Ray instance of -j CPUs; Ctrl-C cancels
     the tasks, whose trainers write their interrupted summaries, and the next sweep resumes."""
     grid = ["--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
+    grid += ["--pack", "1"]  # a task per run: the third is queued when Ctrl-C comes
     cmd = [sys.executable, str(ROOT / "sweep.py"), "table1", *grid, "--backend", "ray", "-j", "2"]
     proc = subprocess.Popen(
         [*cmd, "--logdir", str(tmp_path)],
