@@ -627,6 +627,10 @@ def progress_line(r: Result, finished: list[Result], total: int, left: list[RunS
             f"| elapsed {hms(elapsed)} | ETA {'n/a' if eta is None else '~' + hms(eta)}")  # fmt: skip
 
 
+def processes_text(n: int) -> str:
+    return f"{n} trainer process{'' if n == 1 else 'es'}"
+
+
 def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic,
             pack: int = 1) -> list[Result]:  # fmt: skip
     """The specs not yet complete, in packs of up to `pack` seeds (make_packs), on `workers` threads
@@ -636,7 +640,7 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
     results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in specs if s in complete]
     todo = [s for s in specs if s not in complete]
     packs = make_packs(todo, pack)
-    processes = f" ({len(packs)} processes of up to {pack} seeds)" if len(packs) < len(todo) else ""
+    processes = f" ({processes_text(len(packs))} of up to {pack} seeds)" if len(packs) < len(todo) else ""
     log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers"
         + processes)  # fmt: skip
     pool = cf.ThreadPoolExecutor(max_workers=workers)
@@ -813,8 +817,8 @@ def main(argv: list[str] | None = None) -> int:
         order = {s: i for i, s in enumerate(specs)}
         for p in sorted(complete + packs, key=lambda p: order[p.specs[0]]):
             print(("[complete] " if p in complete else "") + shlex.join(trainer + p.trainer_args(logdir)))
-        todo, processes = len(specs) - len(complete), len(packs)
-        print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes} trainer processes)")
+        todo = len(specs) - len(complete)
+        print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes_text(len(packs))})")
         return 0
     if args.address and args.backend != "ray":
         raise SystemExit("--address is for --backend ray")

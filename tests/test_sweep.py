@@ -3,6 +3,7 @@ toy-task run through the trainer, and the same on a local Ray instance (where ra
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import errno
 import json
@@ -105,8 +106,8 @@ def _sweep(logdir, *extra, env=None, pack=1, **kw):
     """2 methods x seeds 1-2 with the fake trainer; a process per run unless `pack` says otherwise, so that
     the tests written before packs check that --pack 1 is the sweep they were written for."""
     args = "table1 --envs ToyTarget-v0 --policies gaussian,tgaussian --seeds 1-2 --total-timesteps 256 -j 2"
-    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), "--pack", str(pack)]
-    cmd += extra
+    cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir)]
+    cmd += ["--pack", str(pack), *extra]
     env = dict(os.environ, TGPPO_TRAINER=FAKE, **(env or {}))
     return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, **kw)
 
@@ -164,20 +165,22 @@ def _slow_sweep(logdir, pack=1, **popen):
     pytest.fail("the fake trainers never started")
 
 
-def test_ctrl_c_stops_runs_and_they_resume(tmp_path):
-    proc, _ = _slow_sweep(tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+@pytest.mark.parametrize("pack", [1, 2])
+def test_ctrl_c_stops_runs_and_they_resume(tmp_path, pack):
+    proc, _ = _slow_sweep(tmp_path, pack, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
     assert time.time() - t0 < 10  # not the 60 s sleep
     assert proc.returncode == 130, out
     assert "0 done, 0 skipped, 0 failed, 0 diverged, 3 interrupted" in out
-    # The trainers got SIGINT and wrote their interrupted summaries; the third never started.
-    assert (
-        sorted(_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in (1, 2)) == ["interrupted"] * 2
-    )
-    assert not (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists()
-    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3")
+    # The trainers got SIGINT and wrote their interrupted summaries: a process per run, so the third never
+    # started; or seeds 1-2 in one process, each with its summary, and seed 3 in the other.
+    started = (1, 2) if pack == 1 else (1, 2, 3)
+    statuses = [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in started]
+    assert statuses == ["interrupted"] * len(started)
+    assert (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists() == (pack == 2)
+    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3", pack=pack)
     assert "3 done, 0 skipped" in again.stdout
 
 
@@ -267,8 +270,9 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path):
-    proc, pids = _slow_sweep(tmp_path, stdout=subprocess.DEVNULL)
+@pytest.mark.parametrize("pack", [1, 2])
+def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path, pack):
+    proc, pids = _slow_sweep(tmp_path, pack, stdout=subprocess.DEVNULL)
     proc.kill()
     proc.wait()
     deadline = time.time() + 10
@@ -279,10 +283,12 @@ def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path):
     for s in (1, 2):
         summary = json.loads((tmp_path / f"ToyTarget-v0__gaussian_T256__s{s}" / "summary.json").read_text())
         assert summary["status"] == "interrupted" and summary["signal"] == "SIGTERM"
-    assert "3 done, 0 skipped" in _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3").stdout
+    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3", pack=pack)
+    assert "3 done, 0 skipped" in again.stdout
 
 
-def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path):
+@pytest.mark.parametrize("pack", [1, 2])  # 2: seed 1's run is in use, seed 2 alone is trained
+def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path, pack):
     # A trainer that outlived its sweep (or another sweep's), writing seed 1's run.
     live = subprocess.Popen(
         [*FAKE.split(), *SPEC.trainer_args(tmp_path)], env=dict(os.environ, FAKE_SLEEP="60"),
@@ -290,7 +296,7 @@ def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path):
     )  # fmt: skip
     try:
         assert "fake trainer" in live.stdout.readline()
-        out = _sweep(tmp_path, "--policies", "gaussian")
+        out = _sweep(tmp_path, "--policies", "gaussian", pack=pack)
         assert out.returncode == 1 and "1 done, 0 skipped, 1 failed" in out.stdout, out.stdout
         assert f"failed: {SPEC.run_id} (a live trainer holds {tmp_path / SPEC.run_id}" in out.stdout
         assert (tmp_path / SPEC.run_id).is_dir() and not (tmp_path / "aside").exists()
@@ -298,7 +304,7 @@ def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path):
     finally:
         live.terminate()
         live.wait()
-    assert "1 done, 1 skipped" in _sweep(tmp_path, "--policies", "gaussian").stdout
+    assert "1 done, 1 skipped" in _sweep(tmp_path, "--policies", "gaussian", pack=pack).stdout
 
 
 def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
@@ -322,6 +328,110 @@ def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
     ]:  # fmt: skip
         with pytest.raises(SystemExit, match=re.escape(message)):
             sweep.main([*base, "--dry-run", "--", *extra])
+
+
+# --------------------------------------------------------------------------- packs
+
+
+def _seeds(packs):
+    return [(p.specs[0].method, p.specs[0].sigma_init, [s.seed for s in p.specs]) for p in packs]
+
+
+def test_packs_are_consecutive_seeds_of_one_cell_in_chunks():
+    preset = dataclasses.replace(sweep.PRESETS["table1"], methods=["gaussian", "tgaussian"],
+                                 seeds=[1, 2, 3, 5, 6, 7, 8, 9], sigma_inits=[0.5, 1.0])  # fmt: skip
+    specs = sweep.expand(preset, ["Hopper-v4"], 256)
+    packs = sweep.make_packs(specs, 3)
+    # A gap (no seed 4) ends a range, a range longer than 3 is cut from its low end; low seeds of every cell
+    # first, as expand orders the runs.
+    cells = [("gaussian", 0.5), ("gaussian", 1.0), ("tgaussian", 0.5), ("tgaussian", 1.0)]
+    assert _seeds(packs) == [(*c, seeds) for seeds in ([1, 2, 3], [5, 6, 7], [8, 9]) for c in cells]
+    assert collections.Counter(s for p in packs for s in p.specs) == collections.Counter(specs)  # each once
+    assert _seeds(sweep.make_packs(specs[::-1], 8))[0] == ("tgaussian", 1.0, [5, 6, 7, 8, 9])  # given order
+    assert [p.specs for p in sweep.make_packs(specs, 1)] == [(s,) for s in specs]
+    # Another passthrough argument is another cell.
+    other = [dataclasses.replace(s, extra=("--num-steps", "128")) for s in specs[:2]]
+    assert len(sweep.make_packs([specs[0], other[0]], 8)) == 2
+
+
+def test_a_pack_s_command_is_its_first_seed_s_with_num_seeds_and_a_seed_pattern(tmp_path):
+    s1, s2, s3 = (dataclasses.replace(SPEC, seed=s) for s in (1, 2, 3))
+    args = sweep.Pack((s1, s2, s3)).trainer_args(tmp_path)
+    i = args.index("--num-seeds")
+    assert args[i - 2 : i + 2] == ["--seed", "1", "--num-seeds", "3"]
+    name = args[args.index("--exp-name") + 1]
+    assert name == "ToyTarget-v0__gaussian_T256__s{seed}" and name.format(seed=2) == s2.run_id
+    assert [a for a in args if a not in ("--num-seeds", "3")] == [*s1.trainer_args(tmp_path)[:-1], name]
+    # One seed: exactly the command without packs.
+    assert sweep.Pack((s2,)).trainer_args(tmp_path) == s2.trainer_args(tmp_path)
+    assert "--num-seeds" not in s2.trainer_args(tmp_path) and s2.run_id in s2.trainer_args(tmp_path)
+    assert sweep.log_path(tmp_path, sweep.Pack((s1, s2, s3))).name == "ToyTarget-v0__gaussian_T256__s1-3.log"
+    assert sweep.log_path(tmp_path, sweep.Pack((s2,))) == sweep.log_path(tmp_path, s2)
+    braced = dataclasses.replace(SPEC, env="My{x}-v0")  # the pattern keeps an env id's braces
+    assert braced.name_pattern.format(seed=1) == braced.run_id == "My{x}-v0__gaussian_T256__s1"
+
+
+def test_pack_must_be_positive(capsys):
+    with pytest.raises(SystemExit):
+        sweep.build_parser().parse_args(["table1", "--pack", "0"])
+    assert "use 1 or more (1: one trainer process per run)" in capsys.readouterr().err
+
+
+def test_a_packed_sweep_fails_and_resumes_per_seed(tmp_path, capsys):
+    """Seeds 1-5 in one process; 2 and 3 fail and 5 diverges: only they are reported and rerun, the
+    consecutive 2-3 in one process and 5 in another, with the command of a run without packs."""
+    grid = ["--policies", "gaussian", "--seeds", "1-5"]
+    first = _sweep(tmp_path, *grid, pack=5, env={"FAKE_FAIL_SEEDS": "2,3", "FAKE_DIVERGE_SEEDS": "5"})
+    assert first.returncode == 1, first.stdout + first.stderr
+    assert "5 runs: 0 already complete, 5 to run with 2 workers (1 trainer process of up to 5 seeds)\n" \
+        in first.stdout  # fmt: skip
+    assert len(re.findall(r"^\[\d/5\] ", first.stdout, re.MULTILINE)) == 5  # a progress line per seed
+    assert "summary: 2 done, 0 skipped, 2 failed, 1 diverged, 0 interrupted" in first.stdout
+    log = tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s1-5.log"
+    for seed in (2, 3):  # each seed's result points to the pack's log, which has its error
+        assert f"failed: ToyTarget-v0__gaussian_T256__s{seed} (exit code 1, RuntimeError: fake failure); " \
+               f"log: {log}" in first.stdout  # fmt: skip
+        assert f"fake failure of seed {seed}" in log.read_text()
+    assert "diverged: ToyTarget-v0__gaussian_T256__s5 (exit code 1, {'quantity': 'parameters'" in first.stdout
+    assert "--seed 1 --num-seeds 5" in log.read_text()
+    statuses = [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in range(1, 6)]
+    assert statuses == ["complete", "failed", "failed", "complete", "diverged"]
+    # The dry run lists the complete runs and the two processes in the grid's order.
+    dry = ["table1", "--envs", "ToyTarget-v0", "--total-timesteps", "256", *grid, "--logdir", str(tmp_path)]
+    assert sweep.main([*dry, "--trainer", FAKE, "--pack", "5", "--dry-run"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.startswith("[complete] ") for line in lines[:-1]] == [True, False, True, False]
+    assert "--seed 2 --num-seeds 2 " in lines[1] and "--exp-name 'ToyTarget-v0__gaussian_T256__s{seed}'" \
+        in lines[1]  # fmt: skip
+    assert "--seed 5 --total-timesteps" in lines[3] and "--num-seeds" not in lines[3]
+    assert "--exp-name ToyTarget-v0__gaussian_T256__s5" in lines[3]
+    assert lines[-1] == "5 runs (2 complete, 3 to run in 2 trainer processes)"
+    second = _sweep(tmp_path, *grid, pack=5)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "5 runs: 2 already complete, 3 to run with 2 workers (2 trainer processes of up to 5 seeds)\n" \
+        in second.stdout  # fmt: skip
+    assert "3 done, 2 skipped, 0 failed" in second.stdout
+    assert {p.name for p in (tmp_path / "logs").iterdir()} == {
+        f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in ("1-5", "2-3", "5")}  # fmt: skip
+    kept = (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2-3.log").read_text()
+    assert "--- the previous ToyTarget-v0__gaussian_T256__s3 is kept as" in kept
+    assert sorted(p.name.split(".")[0][-2:] for p in (tmp_path / "aside").iterdir()) == ["s2", "s3", "s5"]
+    assert "0 done, 5 skipped" in _sweep(tmp_path, *grid, pack=5).stdout
+
+
+def test_a_seed_whose_directory_cannot_be_cleared_splits_its_pack(tmp_path, monkeypatch):
+    def read_only(logdir, spec):
+        if spec.seed == 2:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(logdir / spec.run_id))
+
+    monkeypatch.setattr(sweep, "set_aside", read_only)
+    specs = [dataclasses.replace(SPEC, seed=s) for s in (1, 2, 3)]
+    results = sweep.run_all(specs, sweep.LocalBackend(FAKE.split(), tmp_path), 1, log=lambda *_: None, pack=3)
+    assert sorted((r.spec.seed, r.status) for r in results) == [(1, "done"), (2, "failed"), (3, "done")]
+    # Seeds 1 and 3 are no range: two processes, each with a run's command and log.
+    logs = sorted(p.name for p in (tmp_path / "logs").iterdir())
+    assert logs == [f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in (1, 3)]
+    assert all(r.log.exists() for r in results if r.status == "done")
 
 
 @pytest.mark.skipif(not (ROOT / "ppo_continuous.py").exists(), reason="ppo_continuous.py not written yet")

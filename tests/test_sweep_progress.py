@@ -3,8 +3,9 @@
 import threading
 from pathlib import Path
 
-import sweep
 from synthetic_runs import write_run
+
+import sweep
 
 
 def spec(seed: int, steps: int = 1000) -> sweep.RunSpec:
@@ -34,36 +35,69 @@ def test_hms():
 
 
 class FakeBackend:
-    """Returns each run's result, (status, seconds) by seed, once the line of the one before is logged:
-    run_all would otherwise see several finish in one wait and log them in any order."""
+    """Returns each pack's results, (status, seconds) by seed, once the lines of the packs before are
+    logged (line_logged): run_all would otherwise see several finish in one wait and log them in any order."""
 
     def __init__(self, logdir, outcomes):
         self.logdir, self.outcomes = logdir, outcomes
-        self.turn = threading.Semaphore(1)
+        self.turn = threading.Condition()
+        self.handed = self.logged = 0
 
-    def run(self, s):
-        self.turn.acquire()
-        status, seconds = self.outcomes[s.seed]
-        return sweep.Result(s, status, sweep.log_path(self.logdir, s), seconds,
-                            "exit code 1" if status == "failed" else "")  # fmt: skip
+    def line_logged(self):
+        with self.turn:
+            self.logged += 1
+            self.turn.notify_all()
+
+    def run(self, pack):
+        with self.turn:
+            self.turn.wait_for(lambda: self.logged >= self.handed)
+            self.handed += len(pack.specs)
+        return [self.result(s, *self.outcomes[s.seed], sweep.log_path(self.logdir, pack)) for s in pack.specs]
+
+    @staticmethod
+    def result(s, status, seconds, log):
+        return sweep.Result(s, status, log, seconds, "exit code 1" if status == "failed" else "")
+
+
+def run_logged(backend, specs, clock, pack=1):
+    lines = []
+
+    def log(line):
+        lines.append(line)
+        if line.startswith("["):
+            backend.line_logged()
+
+    results = sweep.run_all(specs, backend, 1, log=log, clock=clock, pack=pack)
+    return results, lines
 
 
 def test_run_all_prints_elapsed_time_and_eta_on_a_fake_clock(tmp_path):
     write_run(tmp_path / spec(1).run_id, "ToyTarget-v0", "gaussian", 1, total_timesteps=1000)  # complete: skipped
     backend = FakeBackend(tmp_path, {2: ("failed", 2), 3: ("done", 10), 4: ("done", 30)})
     clock = iter([100.0, 102.0, 112.0, 142.0]).__next__  # the start, then one reading per finished run
-    lines = []
-
-    def log(line):
-        lines.append(line)
-        if line.startswith("["):
-            backend.turn.release()
-
-    results = sweep.run_all([spec(s) for s in (1, 2, 3, 4)], backend, 1, log=log, clock=clock)
+    results, lines = run_logged(backend, [spec(s) for s in (1, 2, 3, 4)], clock)
     assert [r.status for r in results] == ["skipped", "failed", "done", "done"]
     assert lines == [
         "4 runs: 1 already complete, 3 to run with 1 workers",
         f"[2/4] failed: {spec(2).run_id} (2s) exit code 1 | elapsed 00:00:02 | ETA n/a",
         f"[3/4] done: {spec(3).run_id} (10s) | elapsed 00:00:12 | ETA ~00:00:10",  # 1000 steps left at 100/s
         f"[4/4] done: {spec(4).run_id} (30s) | elapsed 00:00:42 | ETA ~00:00:00",
+    ]
+
+
+def test_packed_runs_count_and_time_per_seed(tmp_path):
+    """Seeds 2-3 and 4-5 in two processes of 20 s each: a line per seed, and the ETA after the first
+    pack counts both seeds of the second in flight (2000 steps at 2 x 50 steps/s), not one."""
+    write_run(tmp_path / spec(1).run_id, "ToyTarget-v0", "gaussian", 1, total_timesteps=1000)  # skipped
+    backend = FakeBackend(tmp_path, {2: ("done", 20), 3: ("done", 20), 4: ("done", 20), 5: ("failed", 20)})
+    clock = iter([100.0, 120.0, 120.0, 140.0, 140.0]).__next__
+    results, lines = run_logged(backend, [spec(s) for s in range(1, 6)], clock, pack=2)
+    assert sorted((r.spec.seed, r.status) for r in results) == [
+        (1, "skipped"), (2, "done"), (3, "done"), (4, "done"), (5, "failed")]  # fmt: skip
+    assert lines == [
+        "5 runs: 1 already complete, 4 to run with 1 workers (2 trainer processes of up to 2 seeds)",
+        f"[2/5] done: {spec(2).run_id} (20s) | elapsed 00:00:20 | ETA ~00:00:20",
+        f"[3/5] done: {spec(3).run_id} (20s) | elapsed 00:00:20 | ETA ~00:00:20",
+        f"[4/5] done: {spec(4).run_id} (20s) | elapsed 00:00:40 | ETA ~00:00:00",
+        f"[5/5] failed: {spec(5).run_id} (20s) exit code 1 | elapsed 00:00:40 | ETA ~00:00:00",
     ]
