@@ -556,3 +556,24 @@ def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_clust
     assert not (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists()  # cancelled before it started
     again = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, env={"TGPPO_TRAINER": FAKE})
     assert "3 done, 0 skipped" in again.stdout, again.stdout + again.stderr
+
+
+def test_ray_backend_runs_a_task_per_pack(ray_cluster, tmp_path):
+    """Seeds 1-2 in one task and 3 in another; seed 2 fails alone and its rerun is a one-seed task."""
+    grid = ["--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
+    grid += ["--address", ray_cluster, "--pack", "2"]
+    # The cluster's workers have this process's environment, not the sweep's: the switch goes in the command.
+    first = _ray_sweep(tmp_path, *grid, env={"TGPPO_TRAINER": f"env FAKE_FAIL_SEEDS=2 {FAKE}"})
+    assert first.returncode == 1, first.stdout + first.stderr
+    assert "3 runs: 0 already complete, 3 to run with 2 workers (2 trainer processes of up to 2 seeds)" \
+        in first.stdout  # fmt: skip
+    assert "2 done, 0 skipped, 1 failed" in first.stdout
+    log = tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s1-2.log"
+    assert f"failed: ToyTarget-v0__gaussian_T256__s2 (exit code 1, RuntimeError: fake failure); log: {log}" \
+        in first.stdout  # fmt: skip
+    assert "--seed 1 --num-seeds 2" in log.read_text()
+    assert [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in (1, 2, 3)] == [
+        "complete", "failed", "complete"]  # fmt: skip
+    again = _ray_sweep(tmp_path, *grid, env={"TGPPO_TRAINER": FAKE})
+    assert again.returncode == 0 and "1 done, 2 skipped" in again.stdout, again.stdout + again.stderr
+    assert "--num-seeds" not in (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2.log").read_text()
