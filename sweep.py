@@ -54,8 +54,9 @@ DEFAULT_TIMESTEPS = 1_000_000  # CleanRL's ppo_continuous_action default; the pa
 TRAINER_ENV_VAR = "TGPPO_TRAINER"  # lets tests (or a cluster wrapper) swap the trainer command
 GRACE_SECONDS = 15.0  # after Ctrl-C, time a trainer gets to write its "interrupted" summary
 # Seeds per trainer process. 5 divides every preset's seeds (10 MuJoCo, 5 high-dim), so no pack is a
-# ragged remainder (8 would make 8 + 2); it shares a process's start-up and per-step overhead among 5
-# seeds while table1 still makes 96 processes, enough to fill a 96-CPU cluster; a crash costs <= 5 seeds.
+# ragged remainder (8 would make 8 + 2); it shares a process's start-up (and whatever else the trainer
+# does once for all its seeds) among 5 seeds, while table1 still makes 96 processes, enough to keep
+# a 96-CPU cluster busy; a crash or kill of a process costs at most 5 seeds' progress.
 DEFAULT_PACK = 5
 
 
@@ -762,7 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend",
         choices=["local", "ray"],
         default="local",
-        help="local: child processes here (default); ray: one Ray task of one CPU per run",
+        help="local: child processes here (default); ray: one Ray task of one CPU per trainer process",
     )
     p.add_argument(
         "--address",
@@ -811,12 +812,14 @@ def main(argv: list[str] | None = None) -> int:
     logdir = args.logdir.resolve()
     trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
     if args.dry_run:
-        # Each complete run, then each pack, at the place of its first run in the grid.
-        complete = [Pack((s,)) for s in specs if is_complete(logdir, s)]
-        packs = make_packs([s for s in specs if Pack((s,)) not in complete], args.pack)
+        # Each complete run (as a process of its own would run it) and each pack, at the place of its
+        # first run in the grid: with --pack 1, the listing of the sweep before packs.
+        complete = {s for s in specs if is_complete(logdir, s)}
+        packs = make_packs([s for s in specs if s not in complete], args.pack)
         order = {s: i for i, s in enumerate(specs)}
-        for p in sorted(complete + packs, key=lambda p: order[p.specs[0]]):
-            print(("[complete] " if p in complete else "") + shlex.join(trainer + p.trainer_args(logdir)))
+        for p in sorted([Pack((s,)) for s in complete] + packs, key=lambda p: order[p.specs[0]]):
+            done = p.specs[0] in complete
+            print(("[complete] " if done else "") + shlex.join(trainer + p.trainer_args(logdir)))
         todo = len(specs) - len(complete)
         print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes_text(len(packs))})")
         return 0
