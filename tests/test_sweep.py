@@ -518,7 +518,8 @@ def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, 
     assert sweep.main([*dry, *TINY]) == 0
     local = capsys.readouterr().out
     assert sweep.main([*dry, "--backend", "ray", "--address", "nowhere:1", *TINY]) == 0
-    assert capsys.readouterr().out == local and "2 runs (2 complete, 0 to run)" in local
+    assert capsys.readouterr().out == local
+    assert local.endswith("2 runs (2 complete, 0 to run in 0 trainer processes)\n")
 
 
 def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_cluster, tmp_path):
