@@ -84,7 +84,7 @@ def test_a_registered_head_trains_sweeps_and_plots(laplace, tmp_path, capsys):
 
     # a sweep knows it as a method
     assert sweep.main(["table1", "--policies", laplace, "--envs", "ToyTarget-v0", "--seeds", "1-2",
-                       "--logdir", str(logdir), "--dry-run"]) == 0
+                       "--logdir", str(logdir), "--dry-run", "--pack", "1"]) == 0  # a command per run
     printed = capsys.readouterr().out
     assert printed.count("--policy laplace") == 2 and "2 runs" in printed
 
