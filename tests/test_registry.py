@@ -104,10 +104,12 @@ def test_a_registered_head_trains_sweeps_and_plots(laplace, tmp_path, capsys):
                 "--logdir",
                 str(logdir),
                 "--dry-run",
+                "--pack",
+                "1",
             ]
         )
         == 0
-    )
+    )  # a command per run
     printed = capsys.readouterr().out
     assert printed.count("--policy laplace") == 2 and "2 runs" in printed
 
