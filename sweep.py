@@ -492,7 +492,12 @@ class LocalBackend:
             _signal_group(p, signal.SIGKILL)
 
     def close(self) -> None:
-        pass
+        """Leave no trainer behind: after a normal end none runs; after an error in the sweep itself,
+        the ones still running are stopped as on Ctrl-C."""
+        with self._lock:
+            running = [p for p in self._procs.values() if p.poll() is None]
+        if running:
+            self.interrupt()
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
@@ -588,8 +593,12 @@ class RayBackend:
             self.ray.cancel(ref)
 
     def kill(self) -> None:
-        """Nothing more to do from here: each node SIGKILLs its trainers when the grace time
-        is up, and killing the Ray workers now would leave the trainers running."""
+        """Force-cancel every task: Ray kills its worker, and the worker's trainers, which die with
+        their parent (PR_SET_PDEATHSIG), get SIGTERM and write their "interrupted" summaries."""
+        with self._lock:
+            refs = list(self._refs)
+        for ref in refs:
+            self.ray.cancel(ref, force=True)
 
     def close(self) -> None:
         self.ray.shutdown()  # stops the instance it started; only disconnects from a cluster

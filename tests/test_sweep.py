@@ -12,6 +12,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -434,7 +435,6 @@ def test_a_seed_whose_directory_cannot_be_cleared_splits_its_pack(tmp_path, monk
     assert all(r.log.exists() for r in results if r.status == "done")
 
 
-@pytest.mark.skipif(not (ROOT / "ppo_continuous.py").exists(), reason="ppo_continuous.py not written yet")
 def test_real_trainer_run_on_toy_task_then_table(tmp_path):
     args = "table1 --envs ToyTarget-v0 --policies sa-tgaussian --seeds 1 --total-timesteps 512 -j 1"
     cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)]
@@ -578,3 +578,25 @@ def test_ray_backend_runs_a_task_per_pack(ray_cluster, tmp_path):
     again = _ray_sweep(tmp_path, *grid, env={"TGPPO_TRAINER": FAKE})
     assert again.returncode == 0 and "1 done, 2 skipped" in again.stdout, again.stdout + again.stderr
     assert "--num-seeds" not in (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2.log").read_text()
+
+
+def test_closing_the_local_backend_leaves_no_trainer_running(tmp_path, monkeypatch):
+    """close() after an error in the sweep itself: a trainer still running is stopped and writes its
+    interrupted summary (after a normal end there is none to stop)."""
+    monkeypatch.setenv("FAKE_SLEEP", "60")
+    monkeypatch.setattr(sweep, "GRACE_SECONDS", 10.0)
+    backend = sweep.LocalBackend(FAKE.split(), tmp_path)
+    worker = threading.Thread(target=backend.run, args=(sweep.Pack((SPEC,)),))
+    worker.start()
+    deadline = time.time() + 30
+    while not backend._procs and time.time() < deadline:
+        time.sleep(0.05)
+    (proc,) = backend._procs.values()
+    log = sweep.log_path(tmp_path, SPEC)
+    while "fake trainer" not in (log.read_text() if log.exists() else "") and time.time() < deadline:
+        time.sleep(0.05)  # its handlers are installed once it says so
+    backend.close()
+    worker.join(timeout=30)
+    assert proc.poll() is not None
+    summary = json.loads((tmp_path / SPEC.run_id / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
