@@ -162,15 +162,19 @@ class Head(nn.Module):
             return lambda out, rng=None, noise=None: self.sample(
                 torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)).numpy()
         log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
-        normal, act_dim = self.noise == "normal", self.act_dim
 
         def draw(out, rng=None, noise=None):
             if noise is None:
-                shape = out.shape[:-1] + (act_dim,)
-                noise = rng.standard_normal(shape, dtype=out.dtype) if normal else rng.random(shape)
+                noise = self.numpy_noise(rng, out.shape[:-1], out.dtype)
             return self._draw(out, log_std, noise).astype(out.dtype, copy=False)
 
         return draw
+
+    def numpy_noise(self, rng, batch_shape, dtype):
+        """The standard noise draw() takes for outputs of batch shape `batch_shape` and `dtype`, from the
+        numpy Generator rng (a packed trainer draws each seed's from its own generator)."""
+        shape = tuple(batch_shape) + (self.act_dim,)
+        return rng.standard_normal(shape, dtype=dtype) if self.noise == "normal" else rng.random(shape)
 
     # -- the rest of the interface
     def env_action(self, sample: torch.Tensor) -> torch.Tensor:
@@ -496,9 +500,19 @@ def _tanh_truncated_chain(params, adjust, g_mu, g_sigma):
         g_mu = g_mu - g_sigma * sigma0 * s * discount_slope(n, y, *adjust)
         g_sigma0 = g_sigma * d
     g_out = g_mu * sech2
-    g_log_std = g_sigma0 * sigma0
-    g_log_std = g_log_std.reshape(-1, g_log_std.shape[-1]).sum(0)
+    g_log_std = _sum_to(g_sigma0 * sigma0, sigma0.shape)
     return g_out, xp.convert(g_log_std, g_out.dtype)
+
+
+def _sum_to(g, shape):
+    """g summed down to `shape`, the shape it was broadcast from: over the batch for a log_std of shape
+    (act_dim,), and over each seed's batch only for a packed trainer's per-seed (S, 1, act_dim)."""
+    if g.ndim > len(shape):
+        g = g.reshape(-1, *g.shape[g.ndim - len(shape):]).sum(0)
+    axes = tuple(i for i, n in enumerate(shape) if n == 1 and g.shape[i] != 1)
+    if not axes:
+        return g
+    return g.sum(axes, keepdim=True) if isinstance(g, torch.Tensor) else g.sum(axes, keepdims=True)
 
 
 class _TanhTruncated(torch.autograd.Function):

@@ -24,7 +24,9 @@ ends its episode.
 
 import argparse
 import ast
+import copy
 import csv
+import dataclasses
 import inspect
 import itertools
 import json
@@ -54,6 +56,8 @@ class Args:
     """the run directory's name under --logdir (default: env__policy__seed__time); sweeps name runs"""
     seed: int = 1
     """seed of the experiment"""
+    num_seeds: int = 1
+    """train seeds --seed .. --seed + S - 1 in this process, batched, one run directory each"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True` (as CleanRL; this trainer runs on CPU)"""
     torch_threads: int = 1
@@ -159,12 +163,13 @@ def check_args(args: Args) -> None:
     def flag(name):
         return "--" + name.replace("_", "-")
 
-    at_least_1 = ["num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"]
+    at_least_1 = ["num_seeds", "num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"]
     for name in [*at_least_1, "torch_threads"]:
         if getattr(args, name) < 1:
             raise ConfigError(f"{flag(name)} must be at least 1 (got {getattr(args, name)})")
-    if not 0 <= args.seed < 2**32 - 10_000:  # numpy's seeds; evaluation seeds its env at seed + 10000
-        raise ConfigError(f"--seed must be in [0, 2**32 - 10000) (got {args.seed})")
+    last_seed = args.seed + max(args.num_seeds, 1) - 1
+    if not 0 <= args.seed <= last_seed < 2**32 - 10_000:  # numpy's seeds; evaluation's env: seed + 10000
+        raise ConfigError(f"--seed .. --seed + --num-seeds - 1 must be in [0, 2**32 - 10000) (got {args.seed})")
     if args.eval_episodes < 0:
         raise ConfigError(f"--eval-episodes must be >= 0 (got {args.eval_episodes})")
     for name in ["gamma", "gae_lambda"]:
@@ -177,7 +182,14 @@ def check_args(args: Args) -> None:
     for name in ["ent_coef", "vf_coef"]:
         if not 0 <= getattr(args, name) < np.inf:
             raise ConfigError(f"{flag(name)} must be a finite number >= 0 (got {getattr(args, name)})")
-    name = args.exp_name
+    if args.num_seeds > 1 and args.exp_name and "{seed}" not in args.exp_name:
+        raise ConfigError(
+            f"--num-seeds {args.num_seeds} writes one run directory a seed: put {{seed}} in --exp-name "
+            f"(e.g. --exp-name '{args.exp_name}__{{seed}}')"
+        )
+    if args.num_seeds > 1 and args.track:
+        raise ConfigError("--track logs one W&B run a process: use --num-seeds 1 with --track")
+    name = args.exp_name.replace("{seed}", str(args.seed))
     if name and (os.path.basename(name) != name or name in (".", "..")):
         raise ConfigError(f"--exp-name must be one directory name inside --logdir, no '/' (got {name!r})")
 
@@ -231,46 +243,101 @@ class Agent(nn.Module):
 
 
 class FlatAdam:
-    """torch.optim.Adam and nn.utils.clip_grad_norm_ over a module's parameters kept in one flat buffer.
+    """torch.optim.Adam and nn.utils.clip_grad_norm_ over modules' parameters kept in one flat buffer.
 
-    Every parameter and its gradient become views into one flat tensor each. Autograd accumulates into an
-    existing .grad in place, so backward fills the flat gradient; zeroing, clipping and the Adam step are
-    then a few ops on one tensor, instead of torch.optim's bookkeeping and loops over 13 tensors. The
-    arithmetic is that of torch's single-tensor Adam and of clip_grad_norm_, op for op (tests/test_train.py
-    checks it bit for bit against them); on this CPU it saves ~0.4 ms of a ~1.5 ms minibatch step.
+    Every parameter and its gradient become views into one flat tensor each, of shape (S, P): row s holds
+    module s's parameters (S modules of one layout: a packed run's seeds; S = 1 for one module). Autograd
+    accumulates into an existing .grad in place, so backward fills the flat gradient; zeroing, clipping and
+    the Adam step are then a few ops on one tensor, instead of torch.optim's bookkeeping and loops over 13
+    tensors. The arithmetic is that of torch's single-tensor Adam and of clip_grad_norm_, op for op, row by
+    row (tests/test_train.py checks it bit for bit against them); on this CPU it saves ~0.4 ms of a ~1.5 ms
+    minibatch step. `stacked` holds the same memory as one (S, ...) leaf per parameter, for batched ops.
     """
 
-    def __init__(self, module: nn.Module, lr: float, eps: float = 1e-5, betas=(0.9, 0.999)):
-        params = list(module.parameters())
-        self.param = torch.cat([p.detach().reshape(-1) for p in params])
+    def __init__(self, modules, lr: float, eps: float = 1e-5, betas=(0.9, 0.999)):
+        modules = [modules] if isinstance(modules, nn.Module) else list(modules)
+        self.param = torch.stack([torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in modules])
         self.grad = torch.zeros_like(self.param)
-        offset = 0
-        for p in params:
+        rows, self.stacked, offset = len(modules), {}, 0
+        for name, p in modules[0].named_parameters():
             n = p.numel()
-            p.data = self.param[offset : offset + n].view_as(p)
-            p.grad = self.grad[offset : offset + n].view_as(p)
+            for row, m in enumerate(modules):
+                q = m.get_parameter(name)
+                q.data = self.param[row, offset : offset + n].view_as(q)
+                q.grad = self.grad[row, offset : offset + n].view_as(q)
+            # (S, out, in) weights; vectors as (S, 1, n), which broadcast against a batch (S, B, n)
+            shape = (rows, *p.shape) if p.ndim > 1 else (rows, 1, *p.shape)
+            q = self.stacked[name] = nn.Parameter(torch.empty(0))
+            q.data = self.param[:, offset : offset + n].view(shape)
+            q.grad = self.grad[:, offset : offset + n].view(shape)
             offset += n
         self.exp_avg = torch.zeros_like(self.param)
         self.exp_avg_sq = torch.zeros_like(self.param)
-        self.lr, self.eps, (self.beta1, self.beta2), self.steps = lr, eps, betas, 0
+        self.lr, self.eps, (self.beta1, self.beta2) = lr, eps, betas
+        self.steps = np.zeros(rows, np.int64)  # per row: a row that sits out a step keeps its count
 
     def zero_grad(self):
         self.grad.zero_()
 
     def clip_grad_norm_(self, max_norm: float):
-        """grad *= min(max_norm / (||grad|| + 1e-6), 1), the norm taken over all parameters at once."""
-        total_norm = torch.linalg.vector_norm(torch.linalg.vector_norm(self.grad).unsqueeze(0))
+        """grad *= min(max_norm / (||grad|| + 1e-6), 1), the norm taken over each row's parameters."""
+        total_norm = torch.linalg.vector_norm(self.grad, dim=1, keepdim=True)
         self.grad.mul_(torch.clamp(max_norm / (total_norm + 1e-6), max=1.0))
 
     @torch.no_grad()
-    def step(self):
-        self.steps += 1
-        self.exp_avg.lerp_(self.grad, 1 - self.beta1)
-        self.exp_avg_sq.mul_(self.beta2).addcmul_(self.grad, self.grad, value=1 - self.beta2)
-        bias_correction1 = 1 - self.beta1 ** float(self.steps)
-        bias_correction2 = 1 - self.beta2 ** float(self.steps)
-        denom = (self.exp_avg_sq.sqrt() / bias_correction2**0.5).add_(self.eps)
-        self.param.addcdiv_(self.exp_avg, denom, value=-self.lr / bias_correction1)
+    def step(self, rows=None):
+        """Adam on every row, or only on `rows` (indices): the others' parameters and state stay as they
+        are (a seed stopped by target_kl or ended by divergence). Rows at the same step count go in one
+        op per quantity, the others one row at a time; either way with Python-float bias corrections."""
+        if rows is None:
+            rows = np.arange(len(self.steps))
+        self.steps[rows] += 1
+        if len(rows) == len(self.steps) and (self.steps == self.steps[0]).all():
+            self._step(slice(None), int(self.steps[0]))
+        else:
+            for row in rows:
+                self._step(int(row), int(self.steps[row]))
+
+    def _step(self, rows, steps: int):
+        param, grad, exp_avg, exp_avg_sq = (t[rows] for t in (self.param, self.grad, self.exp_avg, self.exp_avg_sq))
+        exp_avg.lerp_(grad, 1 - self.beta1)
+        exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
+        bias_correction1 = 1 - self.beta1 ** float(steps)
+        bias_correction2 = 1 - self.beta2 ** float(steps)
+        denom = (exp_avg_sq.sqrt() / bias_correction2**0.5).add_(self.eps)
+        param.addcdiv_(exp_avg, denom, value=-self.lr / bias_correction1)
+
+
+class PackedMLP:
+    """S MLPs of one layout as one: the weights are FlatAdam.stacked's (S, out, in) views of the S modules'
+    parameters, the forward batched matmuls over x of shape (S, N, in) (torch.baddbmm; numpy's matmul)."""
+
+    def __init__(self, stacked: dict, prefix: str):
+        self.layers = [(stacked[f"{prefix}.{name}.weight"], stacked[f"{prefix}.{name}.bias"])
+                       for name in ("l1", "l2", "l3")]  # fmt: skip
+
+    def __call__(self, x):
+        (w1, b1), (w2, b2), (w3, b3) = self.layers
+        x = torch.tanh(torch.baddbmm(b1, x, w1.transpose(1, 2)))
+        x = torch.tanh(torch.baddbmm(b2, x, w2.transpose(1, 2)))
+        return torch.baddbmm(b3, x, w3.transpose(1, 2))
+
+    def numpy_forward(self):
+        """MLP.numpy_forward for the S networks at once (views of the live weights)."""
+        (w1, b1), (w2, b2), (w3, b3) = [
+            (w.detach().numpy().transpose(0, 2, 1), b.detach().numpy()) for w, b in self.layers
+        ]
+        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+
+
+def packed_head(heads: list, stacked: dict):
+    """One head for S seeds: a copy of seed 0's whose parameters are FlatAdam.stacked's (S, 1, n) views,
+    so that on actor outputs (S, B, n_outputs) every method broadcasts each seed's log_std over its own
+    batch (the truncated heads' node reduces log_std's gradient to that shape: policies._sum_to)."""
+    head = copy.deepcopy(heads[0])
+    for name, p in head.named_parameters():
+        p.data, p.grad = stacked[f"head.{name}"].data, stacked[f"head.{name}"].grad
+    return head
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -427,93 +494,54 @@ class StopSignals:
             raise Interrupted(self.pending)
 
 
-# ----------------------------------------------------------------------------------------------------
-# Training
-# ----------------------------------------------------------------------------------------------------
-def train(args: Args) -> dict:
-    """Run PPO as CleanRL's script does; return the summary that is also written to summary.json.
+class RunLog:
+    """One run's outputs in its directory under --logdir (a packed run has one per seed): the lock, args.json,
+    TensorBoard events, episodes.csv and updates.csv (flushed every update), W&B (--track) and, at close(),
+    summary.json, written on success, signals and errors alike."""
 
-    A run that does not complete raises (Diverged, Interrupted, the error) after writing its summary."""
-    check_args(args)
-    batch_size = args.num_envs * args.num_steps
-    if batch_size % args.num_minibatches:
-        raise ConfigError(
-            f"the batch (num_envs * num_steps = {args.num_envs} * {args.num_steps} = {batch_size}) is not "
-            f"divisible by --num-minibatches {args.num_minibatches}: choose a divisor of {batch_size}"
+    def __init__(self, args: Args, run_dir: str, wandb, hparams: dict):
+        self.args, self.run_dir, self.wandb = args, run_dir, wandb
+        self.lock = make_run_dir(run_dir)
+        write_json_atomic(os.path.join(run_dir, "args.json"), vars(args))  # the settings evaluate.py reads
+        if wandb is not None:
+            start_wandb(wandb, args, run_dir)  # before the writer, whose event files it syncs
+        self.writer = SummaryWriter(run_dir)
+        self.writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n" + "\n".join([f"|{key}|{value}|" for key, value in hparams.items()]),
         )
-    minibatch_size = batch_size // args.num_minibatches
-    num_iterations = args.total_timesteps // batch_size
-    if num_iterations < 1:
-        raise ConfigError(
-            f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)"
-        )
-    run_dir = run_dir_for(args)  # checked now, made once the env and the head are known to be good
-    wandb = import_wandb() if args.track else None  # before any env is made
+        # Closed in close(), which a with-block would split from the summary it writes.
+        self.files = [open(os.path.join(run_dir, n), "w", newline="") for n in ("episodes.csv", "updates.csv")]  # noqa: SIM115
+        self.csv = [csv.DictWriter(f, fields) for f, fields in zip(self.files, (EPISODE_FIELDS, UPDATE_FIELDS))]
+        for writer in self.csv:
+            writer.writeheader()
+        self.episodes, self.updates = [], []  # rows of the two CSV files, for the summary
+        self.global_step, self.start_time, self.train_seconds = 0, time.time(), None
+        self.seconds = {"rollout": 0.0, "update": 0.0}  # wall time of the two phases (update includes GAE)
+        self.status, self.extra = "interrupted", {}  # extra: evaluation results, the divergence, the error
 
-    # TRY NOT TO MODIFY: seeding
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)  # the rollout's action noise (numpy, see below)
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(args.torch_threads)
+    def episode(self, row: dict) -> None:
+        self.episodes.append(row)
+        self.csv[0].writerow(row)
+        for key, tag in [("return", "episodic_return"), ("length", "episodic_length"), ("aBAR", "aBAR")]:
+            self.writer.add_scalar(f"charts/{tag}", row[key], row["global_step"])
 
-    video_dir = os.path.join(run_dir, "videos") if args.capture_video else None
-    envs = make_envs(args.env, args.num_envs, args.gamma, args.env_backend, video_dir)
-    obs_shape = envs.single_observation_space.shape
-    act_dim = int(np.prod(envs.single_action_space.shape))
-    try:
-        head = make_head(args.policy, act_dim, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
-    except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
-        envs.close()
-        raise ConfigError(str(e)) from e
-    agent = Agent(int(np.prod(obs_shape)), head)
-    optimizer = FlatAdam(agent, lr=args.learning_rate, eps=1e-5)
+    def update(self, row: dict) -> None:
+        self.updates.append(row)
+        self.csv[1].writerow(row)
+        for key in UPDATE_FIELDS[1:]:
+            tag = key if key.startswith("losses/") else f"charts/{key}"
+            self.writer.add_scalar(tag, row[key], row["global_step"])
+        for f in self.files:
+            f.flush()
 
-    try:
-        lock = make_run_dir(run_dir)
-    except ConfigError:
-        envs.close()
-        raise
-    write_json_atomic(os.path.join(run_dir, "args.json"), vars(args))  # the settings evaluate.py reads
-    if wandb is not None:
-        start_wandb(wandb, args, run_dir)  # before the writer, whose event files it syncs
-    writer = SummaryWriter(run_dir)
-    hparams = {**vars(args), "batch_size": batch_size, "minibatch_size": minibatch_size,
-               "num_iterations": num_iterations}  # fmt: skip
-    writer.add_text(
-        "hyperparameters",
-        "|param|value|\n|-|-|\n" + "\n".join([f"|{key}|{value}|" for key, value in hparams.items()]),
-    )
-    # Closed in the finally below, which a with-block would split from the summary it writes.
-    episodes_file = open(os.path.join(run_dir, "episodes.csv"), "w", newline="")  # noqa: SIM115
-    updates_file = open(os.path.join(run_dir, "updates.csv"), "w", newline="")  # noqa: SIM115
-    episodes_csv = csv.DictWriter(episodes_file, EPISODE_FIELDS)
-    updates_csv = csv.DictWriter(updates_file, UPDATE_FIELDS)
-    episodes_csv.writeheader()
-    updates_csv.writeheader()
-    episodes, updates = [], []  # rows of the two CSV files, for the summary
-
-    # ALGO Logic: Storage setup, (steps, envs) as CleanRL's, in numpy with torch views of the same memory.
-    obs = np.zeros((args.num_steps, args.num_envs) + obs_shape, np.float32)
-    samples = np.zeros((args.num_steps, args.num_envs, act_dim), np.float32)
-    rewards = np.zeros((args.num_steps, args.num_envs), np.float32)
-    dones = np.zeros((args.num_steps, args.num_envs), np.float32)
-    b_obs = torch.from_numpy(obs).reshape((-1,) + obs_shape)  # flatten the batch: views, no copies
-    b_samples = torch.from_numpy(samples).reshape(-1, act_dim)
-
-    global_step = 0
-    start_time = time.time()
-    train_seconds = None  # set when the last update is done
-    seconds = {"rollout": 0.0, "update": 0.0}  # wall time of the two phases (update includes GAE)
-    status = "interrupted"
-    extra = {}  # evaluation results
-
-    def summary() -> dict:
+    def summary(self) -> dict:
         """final_* are means over the episodes (and updates) that end in the last 10% of the steps run."""
+        args, global_step = self.args, self.global_step
         late = 0.9 * global_step
-        late_episodes = [e for e in episodes if e["global_step"] > late]
-        late_updates = [u for u in updates if u["global_step"] > late]
+        late_episodes = [e for e in self.episodes if e["global_step"] > late]
+        late_updates = [u for u in self.updates if u["global_step"] > late]
+        seconds = self.train_seconds or time.time() - self.start_time
         return {
             "env": args.env, "policy": args.policy, "seed": args.seed, "sigma_init": args.sigma_init,
             "k": args.k, "d_min": args.d_min, "ent_coef": args.ent_coef,
@@ -522,10 +550,114 @@ def train(args: Args) -> dict:
             "final_return": mean_or_none([e["return"] for e in late_episodes]),
             "final_abar": mean_or_none([e["aBAR"] for e in late_episodes]),
             "final_action_std": mean_or_none([u["action_std"] for u in late_updates]),
-            "episodes": len(episodes),
-            "sps": int(global_step / max(train_seconds or time.time() - start_time, 1e-9)),
-            "status": status, "run_dir": os.path.basename(run_dir), "seconds": dict(seconds),
+            "episodes": len(self.episodes),
+            "sps": int(global_step / max(seconds, 1e-9)),
+            "status": self.status, "run_dir": os.path.basename(self.run_dir), "seconds": dict(self.seconds),
+            **self.extra,
         }  # fmt: skip
+
+    def close(self) -> dict:
+        """Write summary.json (once) and release everything; returns the summary."""
+        if self.lock is None:
+            return self.result
+        self.result = self.summary()
+        write_json_atomic(os.path.join(self.run_dir, "summary.json"), self.result)
+        for f in self.files:
+            f.close()
+        self.writer.close()
+        if self.wandb is not None:
+            finish_wandb(self.wandb, self.args, self.run_dir, self.status)
+        os.close(self.lock)  # unlocks: the run directory is now safe to move
+        self.lock = None
+        return self.result
+
+
+# ----------------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------------
+def batch_sizes(args: Args) -> tuple[int, int, int]:
+    """(batch_size, minibatch_size, num_iterations), or a ConfigError naming the flag to change."""
+    batch_size = args.num_envs * args.num_steps
+    if batch_size % args.num_minibatches:
+        raise ConfigError(
+            f"the batch (num_envs * num_steps = {args.num_envs} * {args.num_steps} = {batch_size}) is not "
+            f"divisible by --num-minibatches {args.num_minibatches}: choose a divisor of {batch_size}"
+        )
+    num_iterations = args.total_timesteps // batch_size
+    if num_iterations < 1:
+        raise ConfigError(f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)")
+    return batch_size, batch_size // args.num_minibatches, num_iterations
+
+
+def seed_args(args: Args) -> list[Args]:
+    """Each packed seed's Args: its seed, and --exp-name's {seed} filled in (check_args requires it)."""
+    return [
+        dataclasses.replace(args, seed=seed, exp_name=args.exp_name.replace("{seed}", str(seed)))
+        for seed in range(args.seed, args.seed + args.num_seeds)
+    ]
+
+
+def train(args: Args) -> dict | list[dict]:
+    """Run PPO as CleanRL's script does, for --num-seeds seeds at once; return the summary that is also
+    written to summary.json (a list of them, one a seed, when S > 1).
+
+    Each seed is a run exactly as a single run of it defines it (its envs, networks, Adam state, random
+    streams, target_kl stop and divergence), computed batched over the seeds: arrays are (S, ...). A run
+    that does not complete raises (Diverged, Interrupted, the error) after writing its summaries."""
+    check_args(args)
+    batch_size, minibatch_size, num_iterations = batch_sizes(args)
+    runs = seed_args(args)
+    run_dirs = [run_dir_for(a) for a in runs]  # checked now, made once the envs and heads are known to be good
+    wandb = import_wandb() if args.track else None  # before any env is made
+    S, T, E = args.num_seeds, args.num_steps, args.num_envs
+
+    # TRY NOT TO MODIFY: seeding. Per seed as a single run seeds, in the same order of use of torch's
+    # generator (envs, head, agent); the global numpy stream of CleanRL's shuffle is a RandomState per seed.
+    random.seed(args.seed)
+    np.random.seed(args.seed)  # no longer the shuffle's stream, but library code may draw from it
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(args.torch_threads)
+    rngs = [np.random.default_rng(a.seed) for a in runs]  # the rollout's action noise (numpy, see below)
+    shufflers = [np.random.RandomState(a.seed) for a in runs]  # np.random.seed(seed); np.random.shuffle
+    envs, agents = [], []
+    try:
+        for a, run_dir in zip(runs, run_dirs):
+            torch.manual_seed(a.seed)
+            envs.append(make_envs(a.env, E, a.gamma, a.env_backend,
+                                  os.path.join(run_dir, "videos") if a.capture_video else None))  # fmt: skip
+            act_dim = int(np.prod(envs[0].single_action_space.shape))
+            try:
+                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
+            except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
+                raise ConfigError(str(e)) from e
+            agents.append(Agent(int(np.prod(envs[0].single_observation_space.shape)), head))
+        optimizer = FlatAdam(agents, lr=args.learning_rate, eps=1e-5)
+        hparams = {"batch_size": batch_size, "minibatch_size": minibatch_size, "num_iterations": num_iterations}
+        logs = []
+        for a, run_dir in zip(runs, run_dirs):
+            logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}))
+    except BaseException:
+        for env in envs:
+            env.close()
+        for log in logs if "logs" in locals() else []:
+            log.close()
+        raise
+    actor = PackedMLP(optimizer.stacked, "actor")
+    critic = PackedMLP(optimizer.stacked, "critic")
+    head = packed_head([agent.head for agent in agents], optimizer.stacked)
+    obs_shape = envs[0].single_observation_space.shape
+
+    # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views
+    # of the same memory.
+    obs = np.zeros((S, T, E) + obs_shape, np.float32)
+    samples = np.zeros((S, T, E, act_dim), np.float32)
+    rewards = np.zeros((S, T, E), np.float32)
+    dones = np.zeros((S, T, E), np.float32)
+    b_obs = torch.from_numpy(obs).reshape((S, -1) + obs_shape)  # flatten each seed's batch: views
+    b_samples = torch.from_numpy(samples).reshape(S, -1, act_dim)
+    seed_rows = torch.arange(S)[:, None]
+    live = list(range(S))  # the seeds still training (a diverged one is not)
+    errors = []  # the Diverged of the seeds that diverged, raised at the end
 
     # Argument validation of torch.distributions costs several ops per call; the heads are tested with it
     # on. The default is global: the finally puts back the caller's.
@@ -534,8 +666,8 @@ def train(args: Args) -> dict:
     signals = StopSignals().__enter__()
     try:
         # TRY NOT TO MODIFY: start the game
-        next_obs = envs.reset(seed=args.seed)
-        next_done = np.zeros(args.num_envs, np.float32)
+        next_obs = np.stack([env.reset(seed=a.seed) for env, a in zip(envs, runs)])
+        next_done = np.zeros((S, E), np.float32)
         for iteration in range(1, num_iterations + 1):
             # Annealing the rate if instructed to do so.
             if args.anneal_lr:
@@ -545,79 +677,76 @@ def train(args: Args) -> dict:
 
             # ------------------------------------------------------------------ rollout
             # Only the actor's forward and the head's sample per step, both in numpy on the parameters
-            # as they are for this rollout (MLP.numpy_forward, Head.numpy_sampler); values and
-            # log-probs come batched below.
-            actor, draw = agent.actor.numpy_forward(), head.numpy_sampler()
+            # as they are for this rollout (numpy_forward, Head.numpy_sampler), each seed's noise from its
+            # own generator; values and log-probs come batched below.
+            forward, draw = actor.numpy_forward(), head.numpy_sampler()
             with torch.inference_mode():
-                for step in range(args.num_steps):
-                    global_step += args.num_envs
-                    obs[step] = next_obs
-                    dones[step] = next_done
-                    samples[step] = draw(actor(obs[step]), rng)
-                    next_obs, reward, terminations, truncations, finished = envs.step(
-                        head.env_action(torch.from_numpy(samples[step])).numpy()
-                    )
-                    # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done = terminated
-                    # or truncated, so a time-limit end is not bootstrapped either (V = 0 after it).
-                    next_done = np.logical_or(terminations, truncations).astype(np.float32)
-                    rewards[step] = reward
-                    for _, episode in finished:
-                        row = {"global_step": global_step, "return": float(episode["r"]),
-                               "length": int(episode["l"]), "aBAR": episode["abar"]}  # fmt: skip
-                        episodes.append(row)
-                        episodes_csv.writerow(row)
-                        writer.add_scalar("charts/episodic_return", row["return"], global_step)
-                        writer.add_scalar("charts/episodic_length", row["length"], global_step)
-                        writer.add_scalar("charts/aBAR", row["aBAR"], global_step)
+                for step in range(T):
+                    obs[:, step] = next_obs
+                    dones[:, step] = next_done
+                    noise = np.stack([head.numpy_noise(rngs[i], (E,), np.float32) for i in range(S)])
+                    samples[:, step] = draw(forward(obs[:, step]), noise=noise)
+                    actions = head.env_action(torch.from_numpy(samples[:, step])).numpy()
+                    for i in live:
+                        logs[i].global_step += E
+                        next_obs[i], rewards[i, step], terminations, truncations, finished = envs[i].step(actions[i])
+                        # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done = terminated
+                        # or truncated, so a time-limit end is not bootstrapped either (V = 0 after it).
+                        next_done[i] = np.logical_or(terminations, truncations)
+                        for _, episode in finished:
+                            logs[i].episode({"global_step": logs[i].global_step, "return": float(episode["r"]),
+                                             "length": int(episode["l"]), "aBAR": episode["abar"]})  # fmt: skip
             update_start = time.perf_counter()
-            seconds["rollout"] += update_start - rollout_start
 
             # ------------------------------------------------------------------ batched pass
             # The parameters did not change during the rollout: one pass gives the values and old
             # log-probs a per-step computation would give, plus the rollout's diagnostics.
             with torch.no_grad():
-                out = agent.actor(b_obs)
+                out = actor(b_obs)
                 b_logprobs = head.log_prob(out, b_samples)
-                all_values = agent.critic(torch.cat([b_obs, torch.as_tensor(next_obs, dtype=torch.float32)]))
-                abar_rollout = at_bound(head.env_action(b_samples)).float().mean().item()
-                scale = head.scale(out).mean().item()
-                action_std = head.action_std(out).mean().item()
-            values = all_values[:batch_size].numpy().reshape(args.num_steps, args.num_envs)
-            next_value = all_values[batch_size:].numpy().reshape(args.num_envs)
+                all_values = critic(torch.cat([b_obs, torch.as_tensor(next_obs, dtype=torch.float32)], 1))
+                abar_rollout = at_bound(head.env_action(b_samples)).float().mean((1, 2))
+                scale, action_std = head.scale(out).mean((1, 2)), head.action_std(out).mean((1, 2))
+            values = all_values[:, :batch_size].numpy().reshape(S, T, E)
+            next_value = all_values[:, batch_size:].numpy().reshape(S, E)
 
             # ------------------------------------------------------------------ advantages (GAE)
             # delta_t = r_t + gamma * V(s_{t+1}) * (1 - d_{t+1}) - V(s_t)
             # A_t     = delta_t + gamma * lambda * (1 - d_{t+1}) * A_{t+1}
             # d_{t+1} is the done flag of the step after t (next_done after the last step).
-            nextnonterminal = 1.0 - np.concatenate([dones[1:], next_done[None]])
-            nextvalues = np.concatenate([values[1:], next_value[None]])
+            nextnonterminal = 1.0 - np.concatenate([dones[:, 1:], next_done[:, None]], 1)
+            nextvalues = np.concatenate([values[:, 1:], next_value[:, None]], 1)
             deltas = rewards + args.gamma * nextvalues * nextnonterminal - values
             advantages = np.zeros_like(rewards)
-            lastgaelam = np.zeros(args.num_envs, np.float32)
-            for t in reversed(range(args.num_steps)):
-                advantages[t] = lastgaelam = (
-                    deltas[t] + args.gamma * args.gae_lambda * nextnonterminal[t] * lastgaelam
+            lastgaelam = np.zeros((S, E), np.float32)
+            for t in reversed(range(T)):
+                advantages[:, t] = lastgaelam = (
+                    deltas[:, t] + args.gamma * args.gae_lambda * nextnonterminal[:, t] * lastgaelam
                 )
             returns = advantages + values
 
-            b_advantages = torch.from_numpy(advantages.reshape(-1))
-            b_returns = torch.from_numpy(returns.reshape(-1))
-            b_values = torch.from_numpy(values.reshape(-1))
+            b_advantages = torch.from_numpy(advantages.reshape(S, -1))
+            b_returns = torch.from_numpy(returns.reshape(S, -1))
+            b_values = torch.from_numpy(values.reshape(S, -1))
 
             # ------------------------------------------------------------------ update
-            b_inds = np.arange(batch_size)
-            ratios = []  # every minibatch's ratio, for clipfrac after the update
+            b_inds = np.tile(np.arange(batch_size), (S, 1))
+            active = np.isin(np.arange(S), live)  # the seeds still updating: target_kl stops a seed's epochs
+            ratios, ratio_active = [], []  # every minibatch's ratio and who it counts for, for clipfrac
+            logged = {}  # per seed, the losses of its last epoch
             for epoch in range(args.update_epochs):
-                np.random.shuffle(b_inds)
+                for i in np.flatnonzero(active):
+                    shufflers[i].shuffle(b_inds[i])
                 # One gather per epoch, then each minibatch is a slice: the same rows as CleanRL's
                 # b_x[mb_inds], at one index op per tensor and epoch instead of per minibatch.
                 perm = torch.from_numpy(b_inds)
-                e_obs, e_samples, e_logprobs = b_obs[perm], b_samples[perm], b_logprobs[perm]
-                e_advantages, e_returns, e_values = b_advantages[perm], b_returns[perm], b_values[perm]
+                e_obs, e_samples, e_logprobs = b_obs[seed_rows, perm], b_samples[seed_rows, perm], b_logprobs[seed_rows, perm]
+                e_advantages, e_returns, e_values = (x[seed_rows, perm] for x in (b_advantages, b_returns, b_values))
+                rows = None if active.all() else np.flatnonzero(active)  # None: every seed steps
                 for start in range(0, batch_size, minibatch_size):
                     mb = slice(start, start + minibatch_size)
-                    out = agent.actor(e_obs[mb])
-                    newlogprob = head.log_prob(out, e_samples[mb])
+                    out = actor(e_obs[:, mb])
+                    newlogprob = head.log_prob(out, e_samples[:, mb])
                     # With ent_coef 0 (the default) the entropy term of the loss is exactly 0 and only the
                     # last minibatch's value is logged (as CleanRL logs it): compute it there alone.
                     if args.ent_coef != 0:
@@ -626,135 +755,149 @@ def train(args: Args) -> dict:
                         with torch.no_grad():
                             entropy = head.entropy(out)
                     else:
-                        entropy = torch.zeros(())
-                    newvalue = agent.critic(e_obs[mb])
-                    logratio = newlogprob - e_logprobs[mb]
+                        entropy = torch.zeros((S, 1))
+                    newvalue = critic(e_obs[:, mb])
+                    logratio = newlogprob - e_logprobs[:, mb]
                     ratio = logratio.exp()
                     ratios.append(ratio.detach())
+                    ratio_active.append(active.copy())
 
-                    mb_advantages = e_advantages[mb]
-                    if args.norm_adv:
-                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+                    mb_advantages = e_advantages[:, mb]
+                    if args.norm_adv:  # per seed
+                        mb_advantages = (mb_advantages - mb_advantages.mean(1, keepdim=True)) / (
+                            mb_advantages.std(1, keepdim=True) + 1e-8
+                        )
 
-                    # Policy loss
+                    # Policy loss (per seed: means over each seed's minibatch)
                     pg_loss1 = -mb_advantages * ratio
                     pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+                    pg_loss = torch.max(pg_loss1, pg_loss2).mean(1)
 
                     # Value loss
-                    newvalue = newvalue.view(-1)
-                    mb_returns = e_returns[mb]
+                    newvalue = newvalue.view(S, -1)
+                    mb_returns = e_returns[:, mb]
                     if args.clip_vloss:
-                        mb_values = e_values[mb]
+                        mb_values = e_values[:, mb]
                         v_loss_unclipped = (newvalue - mb_returns) ** 2
-                        v_clipped = mb_values + torch.clamp(
-                            newvalue - mb_values, -args.clip_coef, args.clip_coef
-                        )
+                        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
                         v_loss_clipped = (v_clipped - mb_returns) ** 2
-                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean(1)
                     else:
-                        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
+                        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean(1)
 
-                    entropy_loss = entropy.mean()
+                    entropy_loss = entropy.mean(1)
+                    # The seeds' parameters are disjoint: the sum's gradient is each seed's own loss's.
                     loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
 
                     optimizer.zero_grad()
-                    loss.backward()
+                    loss.sum().backward()
                     optimizer.clip_grad_norm_(args.max_grad_norm)
-                    optimizer.step()
+                    optimizer.step(rows)
 
                 # calculate approx_kl http://joschu.net/blog/kl-approx.html
                 # CleanRL computes it in every minibatch but only uses the epoch's last one (target_kl, logs).
                 with torch.no_grad():
-                    old_approx_kl = (-logratio).mean()
-                    approx_kl = ((ratio - 1) - logratio).mean()
-                if args.target_kl is not None and approx_kl > args.target_kl:
+                    old_approx_kl = (-logratio).mean(1)
+                    approx_kl = ((ratio - 1) - logratio).mean(1)
+                for i in np.flatnonzero(active):
+                    logged[i] = [x[i].item() for x in (v_loss, pg_loss, entropy_loss, old_approx_kl, approx_kl)]
+                if args.target_kl is not None:
+                    active &= (approx_kl <= args.target_kl).numpy()
+                if not active.any():
                     break
-            # CleanRL's mean of the per-minibatch clip fractions (the minibatches have equal sizes).
-            clipfrac = ((torch.stack(ratios) - 1.0).abs() > args.clip_coef).float().mean()
+            # CleanRL's mean of the per-minibatch clip fractions (the minibatches have equal sizes), over
+            # the minibatches each seed took part in.
+            clipped = ((torch.stack(ratios, 1) - 1.0).abs() > args.clip_coef).float().mean(2)
+            took_part = torch.from_numpy(np.stack(ratio_active, 1)).float()
+            clipfrac = (clipped * took_part).sum(1) / took_part.sum(1).clamp(min=1)
 
-            seconds["update"] += time.perf_counter() - update_start
-            var_y = np.var(returns)
-            explained_var = np.nan if var_y == 0 else 1 - np.var(returns - values) / var_y
+            update_seconds = time.perf_counter() - update_start
+            var_y, var_res = np.var(returns.reshape(S, -1), 1), np.var((returns - values).reshape(S, -1), 1)
+            for i in list(live):
+                log = logs[i]
+                log.seconds["rollout"] += update_start - rollout_start
+                log.seconds["update"] += update_seconds
+                # TRY NOT TO MODIFY: record rewards for plotting purposes
+                row = {"global_step": log.global_step, "aBAR_rollout": abar_rollout[i].item(),
+                       "scale": scale[i].item(), "action_std": action_std[i].item(),
+                       "learning_rate": optimizer.lr, "SPS": int(log.global_step / (time.time() - log.start_time)),
+                       **dict(zip(UPDATE_FIELDS[6:11], logged[i])), "losses/clipfrac": clipfrac[i].item(),
+                       "losses/explained_variance": float(np.nan if var_y[i] == 0 else 1 - var_res[i] / var_y[i])}  # fmt: skip
+                log.update(row)
+                try:
+                    check_finite(iteration, log.global_step, runs[i], samples[i], obs[i], rewards[i], row, optimizer.param[i])
+                except Diverged as e:  # ends this seed only
+                    log.status, log.extra["diverged"] = "diverged", e.where
+                    errors.append(e)
+                    live.remove(i)
+                    log.close()
+                    envs[i].close()
+            if not live:
+                break
+            print_progress(args, [logs[i] for i in live], num_iterations * batch_size)
 
-            # TRY NOT TO MODIFY: record rewards for plotting purposes
-            sps = int(global_step / (time.time() - start_time))
-            row = {
-                "global_step": global_step, "aBAR_rollout": abar_rollout, "scale": scale,
-                "action_std": action_std,
-                "learning_rate": optimizer.lr, "SPS": sps,
-                "losses/value_loss": v_loss.item(), "losses/policy_loss": pg_loss.item(),
-                "losses/entropy": entropy_loss.item(), "losses/old_approx_kl": old_approx_kl.item(),
-                "losses/approx_kl": approx_kl.item(), "losses/clipfrac": clipfrac.item(),
-                "losses/explained_variance": float(explained_var),
-            }  # fmt: skip
-            updates.append(row)
-            updates_csv.writerow(row)
-            for key in UPDATE_FIELDS[1:]:
-                writer.add_scalar(
-                    key if key.startswith("losses/") else f"charts/{key}", row[key], global_step
-                )
-            episodes_file.flush()
-            updates_file.flush()
-            check_finite(iteration, global_step, args, samples, obs, rewards, row, optimizer.param)
-            recent = mean_or_none([e["return"] for e in episodes[-10:]])
-            print(
-                f"[{args.policy} {args.env} seed {args.seed}] "
-                f"step {global_step:>8}/{num_iterations * batch_size} "
-                f"| {sps:>5} SPS | return(last 10) "
-                f"{'   n/a' if recent is None else f'{recent:8.1f}'} | aBAR {abar_rollout:.3f} "
-                f"| scale {scale:.3f} | action std {action_std:.3f}",
-                flush=True,
-            )
-
-        train_seconds = time.time() - start_time
-        if args.save_model:
-            model_path = os.path.join(run_dir, "agent.cleanrl_model")
-            torch.save(agent.state_dict(), model_path)
-            rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as --eval-episodes uses
-            np.savez(os.path.join(run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
-            print(f"model saved to {model_path}")
-        if args.eval_episodes > 0:
-            # evaluate.py's function, which `evaluate.py RUN_DIR` runs with the same seeds; imported here
-            # because evaluate.py imports this module.
-            from evaluate import EVAL_SEED_OFFSET, run_episodes
-
-            eval_returns, eval_abars = run_episodes(
-                make_env(args.env, args.gamma)(), agent, envs.obs_rms(0), args.eval_episodes,
-                args.seed + EVAL_SEED_OFFSET,
-            )
-            for idx, episodic_return in enumerate(eval_returns):
-                writer.add_scalar("eval/episodic_return", episodic_return, idx)
-            extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))
-            print(
-                f"eval: mean return {extra['eval_return']:.1f} "
-                f"over {args.eval_episodes} deterministic episodes"
-            )
-        status = "complete"
-    except Diverged as e:
-        status, extra["diverged"] = "diverged", e.where
-        raise
+        for i in live:
+            finish_seed(runs[i], logs[i], agents[i], envs[i])
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (Interrupted), or a KeyboardInterrupt from the env
-        extra["signal"] = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
+        for log in logs:
+            log.extra["signal"] = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
         raise
     except Exception as e:
-        status, extra["error"] = "failed", f"{type(e).__name__}: {e}"
+        for i in live:
+            logs[i].status, logs[i].extra["error"] = "failed", f"{type(e).__name__}: {e}"
         raise
     finally:
-        # Written on success, signals and errors alike; an exception then propagates unchanged.
+        # Summaries on success, signals and errors alike; an exception then propagates unchanged.
         signals.hold()
-        result = {**summary(), **extra}
-        write_json_atomic(os.path.join(run_dir, "summary.json"), result)
-        episodes_file.close()
-        updates_file.close()
-        writer.close()
-        envs.close()
-        if wandb is not None:
-            finish_wandb(wandb, args, run_dir, status)
-        os.close(lock)  # unlocks: the run directory is now safe to move
+        results = [log.close() for log in logs]
+        for i in live:
+            envs[i].close()
         torch.distributions.Distribution.set_default_validate_args(validate_args)
         signals.__exit__(*sys.exc_info())
-    return result
+    if errors:
+        raise errors[0]
+    return results[0] if S == 1 else results
+
+
+def print_progress(args: Args, logs: list, total_steps: int) -> None:
+    """One line for all running seeds: steps per seed, aggregate SPS, means over the seeds."""
+    recent = [r for r in (mean_or_none([e["return"] for e in log.episodes[-10:]]) for log in logs) if r is not None]
+    rows = [log.updates[-1] for log in logs]
+    seeds = f"seed {logs[0].args.seed}" if len(logs) == 1 else f"{len(logs)} seeds from {logs[0].args.seed}"
+    print(
+        f"[{args.policy} {args.env} {seeds}] step {logs[0].global_step:>8}/{total_steps} "
+        f"| {sum(r['SPS'] for r in rows):>5} SPS | return(last 10) "
+        f"{'   n/a' if not recent else f'{np.mean(recent):8.1f}'} "
+        + " | ".join(f"{name} {np.mean([r[key] for r in rows]):.3f}"
+                     for name, key in [("aBAR", "aBAR_rollout"), ("scale", "scale"), ("action std", "action_std")]),
+        flush=True,
+    )
+
+
+def finish_seed(args: Args, log: RunLog, agent: Agent, envs) -> None:
+    """A seed's end of training: its model (--save-model), its evaluation (--eval-episodes), status."""
+    log.train_seconds = time.time() - log.start_time
+    if args.save_model:
+        model_path = os.path.join(log.run_dir, "agent.cleanrl_model")
+        # clones: the parameters are views of the packed buffer, which torch.save would write whole
+        torch.save({k: v.clone() for k, v in agent.state_dict().items()}, model_path)
+        rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as --eval-episodes uses
+        np.savez(os.path.join(log.run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
+        print(f"model saved to {model_path}")
+    if args.eval_episodes > 0:
+        # evaluate.py's function, which `evaluate.py RUN_DIR` runs with the same seeds; imported here
+        # because evaluate.py imports this module.
+        from evaluate import EVAL_SEED_OFFSET, run_episodes
+
+        eval_returns, eval_abars = run_episodes(
+            make_env(args.env, args.gamma)(), agent, envs.obs_rms(0), args.eval_episodes,
+            args.seed + EVAL_SEED_OFFSET,
+        )
+        for idx, episodic_return in enumerate(eval_returns):
+            log.writer.add_scalar("eval/episodic_return", episodic_return, idx)
+        log.extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))
+        print(f"eval: mean return {log.extra['eval_return']:.1f} over {args.eval_episodes} deterministic episodes")
+    log.status = "complete"
 
 
 def check_finite(update, global_step, args, samples, obs, rewards, row, param) -> None:
