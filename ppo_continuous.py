@@ -37,6 +37,7 @@ import sys
 import threading
 import time
 import typing
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,10 @@ from torch.utils.tensorboard import SummaryWriter
 from envs import ConfigError, at_bound, make_env, make_envs
 from policies import make_head
 from variants import lock_run_dir
+
+# A packed run's stacked parameters are strided views of the flat buffer (FlatAdam), whose gradients
+# autograd accumulates in place all the same; torch warns that such a layout "may impair performance".
+warnings.filterwarnings("ignore", "grad and param do not obey the gradient layout contract", UserWarning)
 
 
 @dataclass
@@ -169,7 +174,8 @@ def check_args(args: Args) -> None:
             raise ConfigError(f"{flag(name)} must be at least 1 (got {getattr(args, name)})")
     last_seed = args.seed + max(args.num_seeds, 1) - 1
     if not 0 <= args.seed <= last_seed < 2**32 - 10_000:  # numpy's seeds; evaluation's env: seed + 10000
-        raise ConfigError(f"--seed .. --seed + --num-seeds - 1 must be in [0, 2**32 - 10000) (got {args.seed})")
+        packed = f" with --num-seeds {args.num_seeds}" if args.num_seeds > 1 else ""
+        raise ConfigError(f"--seed must be in [0, 2**32 - 10000 - {max(args.num_seeds, 1) - 1}){packed} (got {args.seed})")
     if args.eval_episodes < 0:
         raise ConfigError(f"--eval-episodes must be >= 0 (got {args.eval_episodes})")
     for name in ["gamma", "gae_lambda"]:

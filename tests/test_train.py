@@ -645,15 +645,15 @@ def test_flat_adam_is_torch_adam_with_clip_grad_norm():
             list(ref.parameters()),
         )
         flat_ref.grad = torch.cat([g.reshape(-1) for g in grads])
-        assert torch.equal(opt.grad, flat_ref.grad)  # backward wrote into the flat buffer
+        assert torch.equal(opt.grad[0], flat_ref.grad)  # backward wrote into the flat buffer
         opt.clip_grad_norm_(0.5)
         torch.nn.utils.clip_grad_norm_([flat_ref], 0.5)
         opt.step()
         ref_opt.step()
         torch.nn.utils.vector_to_parameters(flat_ref.detach(), ref.parameters())
-        assert torch.equal(opt.param, flat_ref.detach()), i
+        assert torch.equal(opt.param[0], flat_ref.detach()), i
     # The module's parameters are views of the flat buffer, so they moved with it.
-    assert torch.equal(torch.nn.utils.parameters_to_vector(mine.parameters()), opt.param)
+    assert torch.equal(torch.nn.utils.parameters_to_vector(mine.parameters()), opt.param[0])
 
 
 def test_one_sample_running_mean_std_is_gymnasium_s():

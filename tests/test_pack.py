@@ -1,0 +1,177 @@
+"""--num-seeds S (seed packing): each packed seed is the run a single run of that seed is, to float tolerance;
+one run directory per seed; a seed's divergence ends that seed only; the optimizer's rows are independent."""
+
+import contextlib
+import io
+import json
+import os
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+import ppo_continuous as pc
+from policies import HEADS
+from test_train import read_csv, run
+from variants import lock_run_dir
+
+DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+TOY = {"env": "ToyTarget-v0", "num_steps": 256, "num_minibatches": 4, "learning_rate": 1e-3}
+
+
+def packed(tmp_path, **kw) -> list[dict]:
+    with contextlib.redirect_stdout(io.StringIO()):
+        return pc.train(pc.Args(logdir=str(tmp_path), **kw))
+
+
+def rows(path):
+    return [{k: v for k, v in r.items() if k != "SPS"} for r in read_csv(path, "updates.csv")]
+
+
+def assert_rows_close(a, b, rel=1e-4):
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b):
+        assert x == pytest.approx(y, rel=rel, abs=1e-6)
+
+
+@pytest.mark.parametrize("policy", ["gaussian", "sa-tgaussian"])
+def test_one_seed_is_the_trainer_before_packing(tmp_path, policy):
+    # tests/data/make_pre_pack_runs.py ran these on the trainer before --num-seeds existed (19eeda7)
+    with open(os.path.join(DATA, "pre_pack_runs.json")) as f:
+        ref = json.load(f)[policy]
+    s = run(tmp_path, policy=policy, seed=3, num_envs=2, total_timesteps=2048, **TOY)
+    assert s["final_return"] == pytest.approx(ref["final_return"], rel=1e-5)
+    assert_rows_close(rows(s["path"]), ref["updates"], rel=1e-5)
+    assert_rows_close(read_csv(s["path"], "episodes.csv"), ref["episodes"], rel=1e-5)
+
+
+@pytest.mark.parametrize("policy", list(HEADS))
+def test_a_packed_seed_s_first_update_is_its_single_run(tmp_path, policy):
+    kw = dict(policy=policy, total_timesteps=256, save_model=True, **TOY)
+    packed(tmp_path / "p", seed=5, num_seeds=2, exp_name="s{seed}", **kw)
+    for seed in (5, 6):
+        single = run(tmp_path / "1", seed=seed, exp_name=f"s{seed}", **kw)
+        assert_rows_close(rows(tmp_path / "p" / f"s{seed}"), rows(single["path"]))
+        mine, theirs = (torch.load(os.path.join(d, f"s{seed}", "agent.cleanrl_model"))
+                        for d in (tmp_path / "p", tmp_path / "1"))  # fmt: skip
+        assert mine.keys() == theirs.keys()
+        for key in mine:  # the parameters after the first update
+            torch.testing.assert_close(mine[key], theirs[key], rtol=1e-4, atol=1e-6)
+    # and the seeds differ from each other: each has its own streams
+    assert rows(tmp_path / "p" / "s5")[0]["losses/value_loss"] != rows(tmp_path / "p" / "s6")[0]["losses/value_loss"]
+
+
+def test_packed_and_single_final_returns_do_not_differ(tmp_path):
+    seeds = range(1, 7)
+    kw = dict(policy="sa-tgaussian", total_timesteps=2048, **TOY)
+    together = [s["final_return"] for s in packed(tmp_path / "p", seed=1, num_seeds=len(seeds), **kw)]
+    apart = [run(tmp_path / "1", seed=seed, **kw)["final_return"] for seed in seeds]
+    assert len(set(apart)) == len(seeds)  # six different runs
+    assert scipy.stats.ttest_ind(together, apart, equal_var=False).pvalue > 0.01
+    # the same computation to float tolerance, seed by seed
+    assert together == pytest.approx(apart, rel=1e-3)
+
+
+def test_target_kl_stops_each_seed_on_its_own(tmp_path):
+    # A tiny target_kl stops every seed within its first epochs, at different epochs per seed and update.
+    kw = dict(policy="gaussian", total_timesteps=768, target_kl=2e-4, **TOY)
+    packed(tmp_path / "p", seed=5, num_seeds=3, exp_name="s{seed}", **kw)
+    for seed in (5, 6, 7):
+        single = run(tmp_path / "1", seed=seed, exp_name=f"s{seed}", **kw)
+        assert_rows_close(rows(tmp_path / "p" / f"s{seed}"), rows(single["path"]), rel=1e-3)
+
+
+def test_flat_adam_rows_step_as_independent_optimizers():
+    torch.manual_seed(0)
+    agents = [pc.Agent(5, HEADS["sa-tgaussian"](3)) for _ in range(3)]
+    copies = [pc.Agent(5, HEADS["sa-tgaussian"](3)) for _ in range(3)]
+    for a, c in zip(agents, copies):
+        c.load_state_dict(a.state_dict())
+    packed_opt, opts = pc.FlatAdam(agents, lr=1e-2), [pc.FlatAdam(c, lr=1e-2) for c in copies]
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        x = torch.randn(64, 5) * (1 + 10 * (i % 3 == 0))  # some steps clip, some do not
+        rows = None if i % 4 == 0 else np.flatnonzero(rng.random(3) < 0.5)  # every seed, or some
+        packed_opt.zero_grad()
+        for a, c, opt in zip(agents, copies, opts):
+            opt.zero_grad()
+            for m in (a, c):
+                (m.critic(x).pow(2).mean() + m.head.log_prob(m.actor(x), torch.zeros(64, 3)).mean()).backward()
+        packed_opt.clip_grad_norm_(0.5)
+        packed_opt.step(rows)
+        for row, opt in enumerate(opts):
+            opt.clip_grad_norm_(0.5)
+            if rows is None or row in rows:
+                opt.step()
+            # bit for bit: a row that sat out kept its parameters and its state
+            assert torch.equal(packed_opt.param[row], opt.param[0]) and packed_opt.steps[row] == opt.steps[0]
+
+
+def test_a_seed_s_own_shuffle_stream_is_the_global_one():
+    np.random.seed(7)
+    a, b = np.arange(100), np.arange(100)
+    for _ in range(3):
+        np.random.shuffle(a)
+    mine = np.random.RandomState(7)
+    for _ in range(3):
+        mine.shuffle(b)
+    assert np.array_equal(a, b) and not np.array_equal(a, np.arange(100))
+
+
+def test_each_seed_gets_a_complete_run_directory(tmp_path):
+    summaries = packed(tmp_path, seed=3, num_seeds=3, policy="beta", total_timesteps=512, **TOY)
+    assert [s["seed"] for s in summaries] == [3, 4, 5]
+    for s in summaries:
+        path = tmp_path / s["run_dir"]
+        assert f"__{s['seed']}__" in s["run_dir"]  # the default CleanRL-style name, with the seed
+        assert s["status"] == "complete" and s["global_step"] == 512
+        with open(path / "args.json") as f:
+            args = json.load(f)
+        assert args["seed"] == s["seed"] and args["num_seeds"] == 3
+        assert len(read_csv(path, "updates.csv")) == 2 and read_csv(path, "episodes.csv")
+        assert any(n.startswith("events.out.tfevents") for n in os.listdir(path))
+        os.close(lock_run_dir(str(path)))  # the trainer let go of its lock
+    assert len({s["final_return"] for s in summaries}) == 3
+
+
+def test_packed_run_names_need_the_seed_placeholder(tmp_path):
+    with pytest.raises(pc.ConfigError, match=r"put \{seed\} in --exp-name"):
+        packed(tmp_path, num_seeds=2, exp_name="run", total_timesteps=256, **TOY)
+    with pytest.raises(pc.ConfigError, match="--track"):
+        packed(tmp_path, num_seeds=2, track=True, total_timesteps=256, **TOY)
+    assert not os.listdir(tmp_path)
+
+
+def test_one_seed_diverging_does_not_end_the_others(tmp_path, monkeypatch):
+    check = pc.check_finite
+
+    def seed_6_diverges_at_update_2(update, global_step, args, *rest):
+        if args.seed == 6 and update == 2:
+            raise pc.Diverged("parameters", update, global_step, args)
+        check(update, global_step, args, *rest)
+
+    monkeypatch.setattr(pc, "check_finite", seed_6_diverges_at_update_2)
+    kw = dict(policy="tgaussian", total_timesteps=1024, **TOY)
+    with pytest.raises(pc.Diverged, match="update 2"):
+        packed(tmp_path / "p", seed=5, num_seeds=3, exp_name="s{seed}", **kw)
+    statuses = {}
+    for seed in (5, 6, 7):
+        with open(tmp_path / "p" / f"s{seed}" / "summary.json") as f:
+            statuses[seed] = json.load(f)
+    assert statuses[6]["status"] == "diverged" and statuses[6]["diverged"]["update"] == 2
+    assert statuses[6]["global_step"] == 512 and len(read_csv(tmp_path / "p" / "s6", "updates.csv")) == 2
+    for seed in (5, 7):
+        assert statuses[seed]["status"] == "complete" and statuses[seed]["global_step"] == 1024
+    monkeypatch.setattr(pc, "check_finite", check)
+    single = run(tmp_path / "1", seed=7, **kw)  # seed 7 went on as if seed 6 had never been there
+    assert_rows_close(rows(tmp_path / "p" / "s7"), rows(single["path"]))
+
+
+def test_an_interrupt_ends_every_seed_interrupted(tmp_path):
+    with pytest.raises(KeyboardInterrupt), contextlib.redirect_stdout(io.StringIO()):
+        pc.train(pc.Args(logdir=str(tmp_path), exp_name="c{seed}", num_seeds=2,
+                         **{**TOY, "env": "TestCrash-v0", "total_timesteps": 1024}))  # fmt: skip
+    for seed in (1, 2):
+        with open(tmp_path / f"c{seed}" / "summary.json") as f:
+            assert json.load(f)["status"] == "interrupted"
