@@ -603,6 +603,32 @@ def seed_args(args: Args) -> list[Args]:
     ]
 
 
+def make_seeds(runs: list[Args], run_dirs: list[str], wandb, hparams: dict):
+    """Each seed's envs and Agent, made as a single run of it makes them (torch's generator seeded, then
+    used by the envs, the head and the networks in that order), one FlatAdam over all of them, and each
+    seed's RunLog (its directory made and locked); on failure what was made is closed again."""
+    envs, agents, logs = [], [], []
+    try:
+        for a, run_dir in zip(runs, run_dirs):
+            torch.manual_seed(a.seed)
+            video_dir = os.path.join(run_dir, "videos") if a.capture_video else None
+            envs.append(make_envs(a.env, a.num_envs, a.gamma, a.env_backend, video_dir))
+            act_dim = int(np.prod(envs[0].single_action_space.shape))
+            try:
+                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
+            except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
+                raise ConfigError(str(e)) from e
+            agents.append(Agent(int(np.prod(envs[0].single_observation_space.shape)), head))
+        optimizer = FlatAdam(agents, lr=runs[0].learning_rate, eps=1e-5)
+        for a, run_dir in zip(runs, run_dirs):
+            logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}))
+    except BaseException:
+        for closable in envs + logs:
+            closable.close()
+        raise
+    return envs, agents, optimizer, logs
+
+
 def train(args: Args) -> dict | list[dict]:
     """Run PPO as CleanRL's script does, for --num-seeds seeds at once; return the summary that is also
     written to summary.json (a list of them, one a seed, when S > 1).
@@ -625,33 +651,13 @@ def train(args: Args) -> dict | list[dict]:
     torch.set_num_threads(args.torch_threads)
     rngs = [np.random.default_rng(a.seed) for a in runs]  # the rollout's action noise (numpy, see below)
     shufflers = [np.random.RandomState(a.seed) for a in runs]  # np.random.seed(seed); np.random.shuffle
-    envs, agents = [], []
-    try:
-        for a, run_dir in zip(runs, run_dirs):
-            torch.manual_seed(a.seed)
-            envs.append(make_envs(a.env, E, a.gamma, a.env_backend,
-                                  os.path.join(run_dir, "videos") if a.capture_video else None))  # fmt: skip
-            act_dim = int(np.prod(envs[0].single_action_space.shape))
-            try:
-                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
-            except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
-                raise ConfigError(str(e)) from e
-            agents.append(Agent(int(np.prod(envs[0].single_observation_space.shape)), head))
-        optimizer = FlatAdam(agents, lr=args.learning_rate, eps=1e-5)
-        hparams = {"batch_size": batch_size, "minibatch_size": minibatch_size, "num_iterations": num_iterations}
-        logs = []
-        for a, run_dir in zip(runs, run_dirs):
-            logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}))
-    except BaseException:
-        for env in envs:
-            env.close()
-        for log in logs if "logs" in locals() else []:
-            log.close()
-        raise
+    hparams = {"batch_size": batch_size, "minibatch_size": minibatch_size, "num_iterations": num_iterations}
+    envs, agents, optimizer, logs = make_seeds(runs, run_dirs, wandb, hparams)
     actor = PackedMLP(optimizer.stacked, "actor")
     critic = PackedMLP(optimizer.stacked, "critic")
     head = packed_head([agent.head for agent in agents], optimizer.stacked)
     obs_shape = envs[0].single_observation_space.shape
+    act_dim = int(np.prod(envs[0].single_action_space.shape))
 
     # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views
     # of the same memory.
@@ -739,7 +745,7 @@ def train(args: Args) -> dict | list[dict]:
             b_inds = np.tile(np.arange(batch_size), (S, 1))
             active = np.isin(np.arange(S), live)  # the seeds still updating: target_kl stops a seed's epochs
             ratios, ratio_active = [], []  # every minibatch's ratio and who it counts for, for clipfrac
-            logged = {}  # per seed, the losses of its last epoch
+            stats = {}  # (S,) each: every seed's losses of its last epoch, as CleanRL logs them
             for epoch in range(args.update_epochs):
                 for i in np.flatnonzero(active):
                     shufflers[i].shuffle(b_inds[i])
@@ -805,8 +811,10 @@ def train(args: Args) -> dict | list[dict]:
                 with torch.no_grad():
                     old_approx_kl = (-logratio).mean(1)
                     approx_kl = ((ratio - 1) - logratio).mean(1)
-                for i in np.flatnonzero(active):
-                    logged[i] = [x[i].item() for x in (v_loss, pg_loss, entropy_loss, old_approx_kl, approx_kl)]
+                    epoch_stats = (v_loss, pg_loss, entropy_loss, old_approx_kl, approx_kl)
+                    took = torch.from_numpy(active)  # a seed that stopped keeps its last epoch's
+                    stats = {key: value.detach() if epoch == 0 else torch.where(took, value, stats[key])
+                             for key, value in zip(UPDATE_FIELDS[6:11], epoch_stats)}  # fmt: skip
                 if args.target_kl is not None:
                     active &= (approx_kl <= args.target_kl).numpy()
                 if not active.any():
@@ -817,26 +825,18 @@ def train(args: Args) -> dict | list[dict]:
             took_part = torch.from_numpy(np.stack(ratio_active, 1)).float()
             clipfrac = (clipped * took_part).sum(1) / took_part.sum(1).clamp(min=1)
 
-            update_seconds = time.perf_counter() - update_start
+            seconds = {"rollout": update_start - rollout_start, "update": time.perf_counter() - update_start}
             var_y, var_res = np.var(returns.reshape(S, -1), 1), np.var((returns - values).reshape(S, -1), 1)
+            per_seed = {"aBAR_rollout": abar_rollout, "scale": scale, "action_std": action_std, **stats,
+                        "losses/clipfrac": clipfrac, "losses/explained_variance": 1 - var_res / np.where(var_y == 0, np.nan, var_y)}  # fmt: skip
+            per_seed = {key: np.asarray(value, np.float64).tolist() for key, value in per_seed.items()}
             for i in list(live):
-                log = logs[i]
-                log.seconds["rollout"] += update_start - rollout_start
-                log.seconds["update"] += update_seconds
-                # TRY NOT TO MODIFY: record rewards for plotting purposes
-                row = {"global_step": log.global_step, "aBAR_rollout": abar_rollout[i].item(),
-                       "scale": scale[i].item(), "action_std": action_std[i].item(),
-                       "learning_rate": optimizer.lr, "SPS": int(log.global_step / (time.time() - log.start_time)),
-                       **dict(zip(UPDATE_FIELDS[6:11], logged[i])), "losses/clipfrac": clipfrac[i].item(),
-                       "losses/explained_variance": float(np.nan if var_y[i] == 0 else 1 - var_res[i] / var_y[i])}  # fmt: skip
-                log.update(row)
-                try:
-                    check_finite(iteration, log.global_step, runs[i], samples[i], obs[i], rewards[i], row, optimizer.param[i])
-                except Diverged as e:  # ends this seed only
-                    log.status, log.extra["diverged"] = "diverged", e.where
-                    errors.append(e)
+                row = {key: value[i] for key, value in per_seed.items()}
+                diverged = record_update(logs[i], row, optimizer.lr, seconds, iteration,
+                                         samples[i], obs[i], rewards[i], optimizer.param[i])  # fmt: skip
+                if diverged:  # ends this seed only
+                    errors.append(diverged)
                     live.remove(i)
-                    log.close()
                     envs[i].close()
             if not live:
                 break
@@ -863,6 +863,24 @@ def train(args: Args) -> dict | list[dict]:
     if errors:
         raise errors[0]
     return results[0] if S == 1 else results
+
+
+def record_update(log: RunLog, row: dict, lr, seconds, iteration, samples, obs, rewards, param) -> Diverged | None:
+    """A seed's update row (its per-seed values in `row`) logged, then the divergence check of its
+    quantities (samples, obs, rewards, parameters): a diverged seed's log is closed, its Diverged returned."""
+    for phase, value in seconds.items():
+        log.seconds[phase] += value
+    # TRY NOT TO MODIFY: record rewards for plotting purposes
+    sps = int(log.global_step / (time.time() - log.start_time))
+    row = {"global_step": log.global_step, **row, "learning_rate": lr, "SPS": sps}
+    log.update(row)
+    try:
+        check_finite(iteration, log.global_step, log.args, samples, obs, rewards, row, param)
+    except Diverged as e:
+        log.status, log.extra["diverged"] = "diverged", e.where
+        log.close()
+        return e
+    return None
 
 
 def print_progress(args: Args, logs: list, total_steps: int) -> None:
