@@ -24,6 +24,7 @@ ends its episode.
 
 import argparse
 import ast
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -175,7 +176,8 @@ def check_args(args: Args) -> None:
     last_seed = args.seed + max(args.num_seeds, 1) - 1
     if not 0 <= args.seed <= last_seed < 2**32 - 10_000:  # numpy's seeds; evaluation's env: seed + 10000
         packed = f" with --num-seeds {args.num_seeds}" if args.num_seeds > 1 else ""
-        raise ConfigError(f"--seed must be in [0, 2**32 - 10000 - {max(args.num_seeds, 1) - 1}){packed} (got {args.seed})")
+        top = 2**32 - 10_000 - max(args.num_seeds, 1) + 1
+        raise ConfigError(f"--seed must be in [0, {top}){packed} (got {args.seed})")
     if args.eval_episodes < 0:
         raise ConfigError(f"--eval-episodes must be >= 0 (got {args.eval_episodes})")
     for name in ["gamma", "gae_lambda"]:
@@ -262,7 +264,8 @@ class FlatAdam:
 
     def __init__(self, modules, lr: float, eps: float = 1e-5, betas=(0.9, 0.999)):
         modules = [modules] if isinstance(modules, nn.Module) else list(modules)
-        self.param = torch.stack([torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in modules])
+        flat = [torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in modules]
+        self.param = torch.stack(flat)
         self.grad = torch.zeros_like(self.param)
         rows, self.stacked, offset = len(modules), {}, 0
         for name, p in modules[0].named_parameters():
@@ -305,7 +308,8 @@ class FlatAdam:
                 self._step(int(row), int(self.steps[row]))
 
     def _step(self, rows, steps: int):
-        param, grad, exp_avg, exp_avg_sq = (t[rows] for t in (self.param, self.grad, self.exp_avg, self.exp_avg_sq))
+        param, grad = self.param[rows], self.grad[rows]
+        exp_avg, exp_avg_sq = self.exp_avg[rows], self.exp_avg_sq[rows]
         exp_avg.lerp_(grad, 1 - self.beta1)
         exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
         bias_correction1 = 1 - self.beta1 ** float(steps)
@@ -517,8 +521,10 @@ class RunLog:
             "|param|value|\n|-|-|\n" + "\n".join([f"|{key}|{value}|" for key, value in hparams.items()]),
         )
         # Closed in close(), which a with-block would split from the summary it writes.
-        self.files = [open(os.path.join(run_dir, n), "w", newline="") for n in ("episodes.csv", "updates.csv")]  # noqa: SIM115
-        self.csv = [csv.DictWriter(f, fields) for f, fields in zip(self.files, (EPISODE_FIELDS, UPDATE_FIELDS))]
+        names = ("episodes.csv", "updates.csv")
+        self.files = [open(os.path.join(run_dir, n), "w", newline="") for n in names]  # noqa: SIM115
+        fields = (EPISODE_FIELDS, UPDATE_FIELDS)
+        self.csv = [csv.DictWriter(f, cols) for f, cols in zip(self.files, fields)]
         for writer in self.csv:
             writer.writeheader()
         self.episodes, self.updates = [], []  # rows of the two CSV files, for the summary
@@ -591,7 +597,9 @@ def batch_sizes(args: Args) -> tuple[int, int, int]:
         )
     num_iterations = args.total_timesteps // batch_size
     if num_iterations < 1:
-        raise ConfigError(f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)")
+        raise ConfigError(
+            f"--total-timesteps {args.total_timesteps} is less than one batch ({batch_size} steps)"
+        )
     return batch_size, batch_size // args.num_minibatches, num_iterations
 
 
@@ -603,10 +611,13 @@ def seed_args(args: Args) -> list[Args]:
     ]
 
 
-def make_seeds(runs: list[Args], run_dirs: list[str], wandb, hparams: dict):
+def make_seeds(runs: list[Args], run_dirs: list[str], wandb):
     """Each seed's envs and Agent, made as a single run of it makes them (torch's generator seeded, then
     used by the envs, the head and the networks in that order), one FlatAdam over all of them, and each
     seed's RunLog (its directory made and locked); on failure what was made is closed again."""
+    torch.backends.cudnn.deterministic = runs[0].torch_deterministic
+    torch.set_num_threads(runs[0].torch_threads)
+    hparams = dict(zip(["batch_size", "minibatch_size", "num_iterations"], batch_sizes(runs[0])))
     envs, agents, logs = [], [], []
     try:
         for a, run_dir in zip(runs, run_dirs):
@@ -630,16 +641,13 @@ def make_seeds(runs: list[Args], run_dirs: list[str], wandb, hparams: dict):
 
 
 def train(args: Args) -> dict | list[dict]:
-    """Run PPO as CleanRL's script does, for --num-seeds seeds at once; return the summary that is also
-    written to summary.json (a list of them, one a seed, when S > 1).
-
-    Each seed is a run exactly as a single run of it defines it (its envs, networks, Adam state, random
-    streams, target_kl stop and divergence), computed batched over the seeds: arrays are (S, ...). A run
+    """Run PPO as CleanRL's script does for --num-seeds S seeds, each the run a single run of it is, batched
+    (arrays are (S, ...)); return the summary written to summary.json (a list, one a seed, for S > 1). A run
     that does not complete raises (Diverged, Interrupted, the error) after writing its summaries."""
     check_args(args)
     batch_size, minibatch_size, num_iterations = batch_sizes(args)
     runs = seed_args(args)
-    run_dirs = [run_dir_for(a) for a in runs]  # checked now, made once the envs and heads are known to be good
+    run_dirs = [run_dir_for(a) for a in runs]  # checked now, made once the envs and heads are known good
     wandb = import_wandb() if args.track else None  # before any env is made
     S, T, E = args.num_seeds, args.num_steps, args.num_envs
 
@@ -647,36 +655,24 @@ def train(args: Args) -> dict | list[dict]:
     # generator (envs, head, agent); the global numpy stream of CleanRL's shuffle is a RandomState per seed.
     random.seed(args.seed)
     np.random.seed(args.seed)  # no longer the shuffle's stream, but library code may draw from it
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(args.torch_threads)
     rngs = [np.random.default_rng(a.seed) for a in runs]  # the rollout's action noise (numpy, see below)
     shufflers = [np.random.RandomState(a.seed) for a in runs]  # np.random.seed(seed); np.random.shuffle
-    hparams = {"batch_size": batch_size, "minibatch_size": minibatch_size, "num_iterations": num_iterations}
-    envs, agents, optimizer, logs = make_seeds(runs, run_dirs, wandb, hparams)
-    actor = PackedMLP(optimizer.stacked, "actor")
-    critic = PackedMLP(optimizer.stacked, "critic")
+    envs, agents, optimizer, logs = make_seeds(runs, run_dirs, wandb)
+    # The S seeds' networks and head as one, on the optimizer's (S, ...) views of their parameters
+    actor, critic = PackedMLP(optimizer.stacked, "actor"), PackedMLP(optimizer.stacked, "critic")
     head = packed_head([agent.head for agent in agents], optimizer.stacked)
-    obs_shape = envs[0].single_observation_space.shape
-    act_dim = int(np.prod(envs[0].single_action_space.shape))
+    obs_shape, act_dim = envs[0].single_observation_space.shape, envs[0].single_action_space.shape[0]
 
-    # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views
-    # of the same memory.
-    obs = np.zeros((S, T, E) + obs_shape, np.float32)
-    samples = np.zeros((S, T, E, act_dim), np.float32)
-    rewards = np.zeros((S, T, E), np.float32)
-    dones = np.zeros((S, T, E), np.float32)
+    # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views.
+    obs, samples = np.zeros((S, T, E) + obs_shape, np.float32), np.zeros((S, T, E, act_dim), np.float32)
+    rewards, dones = np.zeros((2, S, T, E), np.float32)
     b_obs = torch.from_numpy(obs).reshape((S, -1) + obs_shape)  # flatten each seed's batch: views
     b_samples = torch.from_numpy(samples).reshape(S, -1, act_dim)
     seed_rows = torch.arange(S)[:, None]
     live = list(range(S))  # the seeds still training (a diverged one is not)
     errors = []  # the Diverged of the seeds that diverged, raised at the end
 
-    # Argument validation of torch.distributions costs several ops per call; the heads are tested with it
-    # on. The default is global: the finally puts back the caller's.
-    validate_args = torch.distributions.Distribution._validate_args
-    torch.distributions.Distribution.set_default_validate_args(False)
-    signals = StopSignals().__enter__()
-    try:
+    with ending(logs, envs, live):
         # TRY NOT TO MODIFY: start the game
         next_obs = np.stack([env.reset(seed=a.seed) for env, a in zip(envs, runs)])
         next_done = np.zeros((S, E), np.float32)
@@ -701,13 +697,15 @@ def train(args: Args) -> dict | list[dict]:
                     actions = head.env_action(torch.from_numpy(samples[:, step])).numpy()
                     for i in live:
                         logs[i].global_step += E
-                        next_obs[i], rewards[i, step], terminations, truncations, finished = envs[i].step(actions[i])
-                        # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done = terminated
-                        # or truncated, so a time-limit end is not bootstrapped either (V = 0 after it).
+                        next_obs[i], rewards[i, step], terminations, truncations, finished = envs[i].step(
+                            actions[i]
+                        )
+                        # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done =
+                        # terminated or truncated, so a time-limit end is not bootstrapped either (V = 0).
                         next_done[i] = np.logical_or(terminations, truncations)
                         for _, episode in finished:
-                            logs[i].episode({"global_step": logs[i].global_step, "return": float(episode["r"]),
-                                             "length": int(episode["l"]), "aBAR": episode["abar"]})  # fmt: skip
+                            logs[i].episode({"global_step": logs[i].global_step, "aBAR": episode["abar"],
+                                             "length": int(episode["l"]), "return": float(episode["r"])})
             update_start = time.perf_counter()
 
             # ------------------------------------------------------------------ batched pass
@@ -737,9 +735,8 @@ def train(args: Args) -> dict | list[dict]:
                 )
             returns = advantages + values
 
-            b_advantages = torch.from_numpy(advantages.reshape(S, -1))
-            b_returns = torch.from_numpy(returns.reshape(S, -1))
-            b_values = torch.from_numpy(values.reshape(S, -1))
+            b_advantages, b_returns, b_values = (
+                torch.from_numpy(x.reshape(S, -1)) for x in (advantages, returns, values))
 
             # ------------------------------------------------------------------ update
             b_inds = np.tile(np.arange(batch_size), (S, 1))
@@ -752,9 +749,10 @@ def train(args: Args) -> dict | list[dict]:
                 # One gather per epoch, then each minibatch is a slice: the same rows as CleanRL's
                 # b_x[mb_inds], at one index op per tensor and epoch instead of per minibatch.
                 perm = torch.from_numpy(b_inds)
-                e_obs, e_samples, e_logprobs = b_obs[seed_rows, perm], b_samples[seed_rows, perm], b_logprobs[seed_rows, perm]
-                e_advantages, e_returns, e_values = (x[seed_rows, perm] for x in (b_advantages, b_returns, b_values))
-                rows = None if active.all() else np.flatnonzero(active)  # None: every seed steps
+                e_obs, e_samples, e_logprobs, e_advantages, e_returns, e_values = (
+                    x[seed_rows, perm]
+                    for x in (b_obs, b_samples, b_logprobs, b_advantages, b_returns, b_values))
+                stepping = None if active.all() else np.flatnonzero(active)  # None: every seed
                 for start in range(0, batch_size, minibatch_size):
                     mb = slice(start, start + minibatch_size)
                     out = actor(e_obs[:, mb])
@@ -791,7 +789,9 @@ def train(args: Args) -> dict | list[dict]:
                     if args.clip_vloss:
                         mb_values = e_values[:, mb]
                         v_loss_unclipped = (newvalue - mb_returns) ** 2
-                        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
+                        v_clipped = mb_values + torch.clamp(
+                            newvalue - mb_values, -args.clip_coef, args.clip_coef
+                        )
                         v_loss_clipped = (v_clipped - mb_returns) ** 2
                         v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean(1)
                     else:
@@ -804,7 +804,7 @@ def train(args: Args) -> dict | list[dict]:
                     optimizer.zero_grad()
                     loss.sum().backward()
                     optimizer.clip_grad_norm_(args.max_grad_norm)
-                    optimizer.step(rows)
+                    optimizer.step(stepping)
 
                 # calculate approx_kl http://joschu.net/blog/kl-approx.html
                 # CleanRL computes it in every minibatch but only uses the epoch's last one (target_kl, logs).
@@ -819,20 +819,11 @@ def train(args: Args) -> dict | list[dict]:
                     active &= (approx_kl <= args.target_kl).numpy()
                 if not active.any():
                     break
-            # CleanRL's mean of the per-minibatch clip fractions (the minibatches have equal sizes), over
-            # the minibatches each seed took part in.
-            clipped = ((torch.stack(ratios, 1) - 1.0).abs() > args.clip_coef).float().mean(2)
-            took_part = torch.from_numpy(np.stack(ratio_active, 1)).float()
-            clipfrac = (clipped * took_part).sum(1) / took_part.sum(1).clamp(min=1)
-
             seconds = {"rollout": update_start - rollout_start, "update": time.perf_counter() - update_start}
-            var_y, var_res = np.var(returns.reshape(S, -1), 1), np.var((returns - values).reshape(S, -1), 1)
-            per_seed = {"aBAR_rollout": abar_rollout, "scale": scale, "action_std": action_std, **stats,
-                        "losses/clipfrac": clipfrac, "losses/explained_variance": 1 - var_res / np.where(var_y == 0, np.nan, var_y)}  # fmt: skip
-            per_seed = {key: np.asarray(value, np.float64).tolist() for key, value in per_seed.items()}
+            diagnostics = {"aBAR_rollout": abar_rollout, "scale": scale, "action_std": action_std, **stats}
+            rows = update_rows(diagnostics, ratios, ratio_active, args.clip_coef, returns, values)
             for i in list(live):
-                row = {key: value[i] for key, value in per_seed.items()}
-                diverged = record_update(logs[i], row, optimizer.lr, seconds, iteration,
+                diverged = record_update(logs[i], rows[i], optimizer.lr, seconds, iteration,
                                          samples[i], obs[i], rewards[i], optimizer.param[i])  # fmt: skip
                 if diverged:  # ends this seed only
                     errors.append(diverged)
@@ -844,6 +835,25 @@ def train(args: Args) -> dict | list[dict]:
 
         for i in live:
             finish_seed(runs[i], logs[i], agents[i], envs[i])
+    if errors:
+        raise errors[0]
+    results = [log.result for log in logs]
+    return results[0] if S == 1 else results
+
+
+@contextlib.contextmanager
+def ending(logs: list, envs: list, live: list):
+    """The training block: SIGINT and SIGTERM interrupt it (StopSignals), torch.distributions' argument
+    validation is off inside it, and every seed's summary is written when it ends, on success, signals
+    and errors alike (an exception then propagates unchanged); the seeds still running are the ones an
+    error fails."""
+    # Argument validation of torch.distributions costs several ops per call; the heads are tested with it
+    # on. The default is global: the finally puts back the caller's.
+    validate_args = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    signals = StopSignals().__enter__()
+    try:
+        yield
     except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (Interrupted), or a KeyboardInterrupt from the env
         for log in logs:
             log.extra["signal"] = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
@@ -853,21 +863,35 @@ def train(args: Args) -> dict | list[dict]:
             logs[i].status, logs[i].extra["error"] = "failed", f"{type(e).__name__}: {e}"
         raise
     finally:
-        # Summaries on success, signals and errors alike; an exception then propagates unchanged.
         signals.hold()
-        results = [log.close() for log in logs]
+        for log in logs:
+            log.close()
         for i in live:
             envs[i].close()
         torch.distributions.Distribution.set_default_validate_args(validate_args)
         signals.__exit__(*sys.exc_info())
-    if errors:
-        raise errors[0]
-    return results[0] if S == 1 else results
 
 
-def record_update(log: RunLog, row: dict, lr, seconds, iteration, samples, obs, rewards, param) -> Diverged | None:
+def update_rows(diagnostics: dict, ratios: list, ratio_active: list, clip_coef: float, returns, values):
+    """The S seeds' update rows {name: float} (but step, learning rate and SPS): `diagnostics` ({name:
+    (S,)}), clipfrac from every minibatch's ratio (S, B) and the seeds it counted for, explained variance."""
+    # CleanRL's mean of the per-minibatch clip fractions (the minibatches have equal sizes), over the
+    # minibatches each seed took part in.
+    clipped = ((torch.stack(ratios, 1) - 1.0).abs() > clip_coef).float().mean(2)
+    took_part = torch.from_numpy(np.stack(ratio_active, 1)).float()
+    clipfrac = (clipped * took_part).sum(1) / took_part.sum(1).clamp(min=1)
+    S = len(returns)
+    var_y, var_res = np.var(returns.reshape(S, -1), 1), np.var((returns - values).reshape(S, -1), 1)
+    explained_var = 1 - var_res / np.where(var_y == 0, np.nan, var_y)  # NaN for constant returns
+    columns = {**diagnostics, "losses/clipfrac": clipfrac, "losses/explained_variance": explained_var}
+    columns = {key: np.asarray(value, np.float64).tolist() for key, value in columns.items()}
+    return [dict(zip(columns, row)) for row in zip(*columns.values())]
+
+
+def record_update(log: RunLog, row: dict, lr, seconds, iteration, samples, obs, rewards, param):
     """A seed's update row (its per-seed values in `row`) logged, then the divergence check of its
-    quantities (samples, obs, rewards, parameters): a diverged seed's log is closed, its Diverged returned."""
+    quantities (samples, obs, rewards, parameters): a diverged seed's log is closed, its Diverged returned
+    (None if it did not diverge)."""
     for phase, value in seconds.items():
         log.seconds[phase] += value
     # TRY NOT TO MODIFY: record rewards for plotting purposes
@@ -885,7 +909,8 @@ def record_update(log: RunLog, row: dict, lr, seconds, iteration, samples, obs, 
 
 def print_progress(args: Args, logs: list, total_steps: int) -> None:
     """One line for all running seeds: steps per seed, aggregate SPS, means over the seeds."""
-    recent = [r for r in (mean_or_none([e["return"] for e in log.episodes[-10:]]) for log in logs) if r is not None]
+    recent = [mean_or_none([e["return"] for e in log.episodes[-10:]]) for log in logs]
+    recent = [r for r in recent if r is not None]
     rows = [log.updates[-1] for log in logs]
     seeds = f"seed {logs[0].args.seed}" if len(logs) == 1 else f"{len(logs)} seeds from {logs[0].args.seed}"
     print(
@@ -893,7 +918,8 @@ def print_progress(args: Args, logs: list, total_steps: int) -> None:
         f"| {sum(r['SPS'] for r in rows):>5} SPS | return(last 10) "
         f"{'   n/a' if not recent else f'{np.mean(recent):8.1f}'} "
         + " | ".join(f"{name} {np.mean([r[key] for r in rows]):.3f}"
-                     for name, key in [("aBAR", "aBAR_rollout"), ("scale", "scale"), ("action std", "action_std")]),
+                     for name, key in [("aBAR", "aBAR_rollout"), ("scale", "scale"),
+                                       ("action std", "action_std")]),
         flush=True,
     )
 
@@ -920,7 +946,8 @@ def finish_seed(args: Args, log: RunLog, agent: Agent, envs) -> None:
         for idx, episodic_return in enumerate(eval_returns):
             log.writer.add_scalar("eval/episodic_return", episodic_return, idx)
         log.extra.update(eval_return=float(np.mean(eval_returns)), eval_abar=float(np.mean(eval_abars)))
-        print(f"eval: mean return {log.extra['eval_return']:.1f} over {args.eval_episodes} deterministic episodes")
+        print(f"eval: mean return {log.extra['eval_return']:.1f} "
+              f"over {args.eval_episodes} deterministic episodes")  # fmt: skip
     log.status = "complete"
 
 
