@@ -477,15 +477,38 @@ class StopSignals:
     """SIGINT and SIGTERM (timeout, Slurm, Ray) raise Interrupted, whatever dispositions the process
     inherited: a background job of a non-interactive shell starts with SIGINT ignored. After the first
     signal, or `hold()`, signals wait, so that a second one cannot cut the summary short; leaving the
-    block restores the old handlers."""
+    block restores the old handlers. Inside `deferred()` (the writes to a run's logs) a signal waits for
+    the block's end."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    active = None  # the instance whose handlers are installed, for deferred()
 
     def __enter__(self):
         self.pending, self.holding, self.old = None, False, {}
         if threading.current_thread() is threading.main_thread():  # elsewhere Python allows no handlers
             self.old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+            StopSignals.active = self
         return self
+
+    @staticmethod
+    @contextlib.contextmanager
+    def deferred():
+        """A block that a signal does not cut: it interrupts at the block's end. TensorBoard's writer
+        hands events to its thread through a queue.Queue, whose Python-level locking an exception
+        raised inside a put can leave inconsistent; the writer's close() then waited forever (seen
+        here: SIGTERM right after a run's first update, about one time in ten)."""
+        signals = StopSignals.active
+        if signals is None or signals.holding:
+            yield
+            return
+        signals.holding = True
+        try:
+            yield
+        finally:
+            signals.holding = False
+            if signals.pending:
+                signals.holding, signum, signals.pending = True, signals.pending, None
+                raise Interrupted(signum)
 
     def _handle(self, signum, frame):
         if self.holding:
@@ -500,6 +523,8 @@ class StopSignals:
     def __exit__(self, *exc):
         for s, handler in self.old.items():
             signal.signal(s, handler)
+        if StopSignals.active is self:
+            StopSignals.active = None
         if self.pending and exc[0] is None:
             raise Interrupted(self.pending)
 
@@ -533,19 +558,21 @@ class RunLog:
         self.status, self.extra = "interrupted", {}  # extra: evaluation results, the divergence, the error
 
     def episode(self, row: dict) -> None:
-        self.episodes.append(row)
-        self.csv[0].writerow(row)
-        for key, tag in [("return", "episodic_return"), ("length", "episodic_length"), ("aBAR", "aBAR")]:
-            self.writer.add_scalar(f"charts/{tag}", row[key], row["global_step"])
+        with StopSignals.deferred():
+            self.episodes.append(row)
+            self.csv[0].writerow(row)
+            for key, tag in [("return", "episodic_return"), ("length", "episodic_length"), ("aBAR", "aBAR")]:
+                self.writer.add_scalar(f"charts/{tag}", row[key], row["global_step"])
 
     def update(self, row: dict) -> None:
-        self.updates.append(row)
-        self.csv[1].writerow(row)
-        for key in UPDATE_FIELDS[1:]:
-            tag = key if key.startswith("losses/") else f"charts/{key}"
-            self.writer.add_scalar(tag, row[key], row["global_step"])
-        for f in self.files:
-            f.flush()
+        with StopSignals.deferred():
+            self.updates.append(row)
+            self.csv[1].writerow(row)
+            for key in UPDATE_FIELDS[1:]:
+                tag = key if key.startswith("losses/") else f"charts/{key}"
+                self.writer.add_scalar(tag, row[key], row["global_step"])
+            for f in self.files:
+                f.flush()
 
     def summary(self) -> dict:
         """final_* are means over the episodes (and updates) that end in the last 10% of the steps run."""
