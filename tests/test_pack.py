@@ -5,15 +5,17 @@ import contextlib
 import io
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import scipy.stats
 import torch
+from test_train import ROOT, read_csv, run
 
 import ppo_continuous as pc
 from policies import HEADS
-from test_train import read_csv, run
 from variants import lock_run_dir
 
 DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
@@ -48,10 +50,11 @@ def test_one_seed_is_the_trainer_before_packing(tmp_path, policy):
 
 @pytest.mark.parametrize("policy", list(HEADS))
 def test_a_packed_seed_s_first_update_is_its_single_run(tmp_path, policy):
-    kw = dict(policy=policy, total_timesteps=256, save_model=True, **TOY)
-    packed(tmp_path / "p", seed=5, num_seeds=2, exp_name="s{seed}", **kw)
-    for seed in (5, 6):
+    kw = dict(policy=policy, total_timesteps=256, save_model=True, eval_episodes=1, **TOY)
+    summaries = packed(tmp_path / "p", seed=5, num_seeds=2, exp_name="s{seed}", **kw)
+    for seed, summary in zip((5, 6), summaries):
         single = run(tmp_path / "1", seed=seed, exp_name=f"s{seed}", **kw)
+        assert summary["eval_return"] == pytest.approx(single["eval_return"], rel=1e-4)
         assert_rows_close(rows(tmp_path / "p" / f"s{seed}"), rows(single["path"]))
         mine, theirs = (torch.load(os.path.join(d, f"s{seed}", "agent.cleanrl_model"))
                         for d in (tmp_path / "p", tmp_path / "1"))  # fmt: skip
@@ -59,7 +62,8 @@ def test_a_packed_seed_s_first_update_is_its_single_run(tmp_path, policy):
         for key in mine:  # the parameters after the first update
             torch.testing.assert_close(mine[key], theirs[key], rtol=1e-4, atol=1e-6)
     # and the seeds differ from each other: each has its own streams
-    assert rows(tmp_path / "p" / "s5")[0]["losses/value_loss"] != rows(tmp_path / "p" / "s6")[0]["losses/value_loss"]
+    first = [rows(tmp_path / "p" / f"s{seed}")[0]["losses/value_loss"] for seed in (5, 6)]
+    assert first[0] != first[1]
 
 
 def test_packed_and_single_final_returns_do_not_differ(tmp_path):
@@ -97,7 +101,8 @@ def test_flat_adam_rows_step_as_independent_optimizers():
         for a, c, opt in zip(agents, copies, opts):
             opt.zero_grad()
             for m in (a, c):
-                (m.critic(x).pow(2).mean() + m.head.log_prob(m.actor(x), torch.zeros(64, 3)).mean()).backward()
+                loss = m.critic(x).pow(2).mean() + m.head.log_prob(m.actor(x), torch.zeros(64, 3)).mean()
+                loss.backward()
         packed_opt.clip_grad_norm_(0.5)
         packed_opt.step(rows)
         for row, opt in enumerate(opts):
@@ -175,3 +180,18 @@ def test_an_interrupt_ends_every_seed_interrupted(tmp_path):
     for seed in (1, 2):
         with open(tmp_path / f"c{seed}" / "summary.json") as f:
             assert json.load(f)["status"] == "interrupted"
+
+
+def test_the_cli_exits_non_zero_unless_every_seed_completes(tmp_path):
+    cli = [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--env", "ToyTarget-v0", "--logdir",
+           str(tmp_path), "--num-steps", "256", "--num-minibatches", "4", "--total-timesteps", "256",
+           "--num-seeds", "2"]  # fmt: skip
+    done = subprocess.run([*cli, "--exp-name", "ok{seed}"], check=False, capture_output=True)
+    assert done.returncode == 0, done.stderr
+    # a learning rate of 1000 blows the toy task's first update up, in both seeds
+    bad = subprocess.run([*cli, "--exp-name", "bad{seed}", "--learning-rate", "1e3"], check=False,
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 1 and "diverged" in bad.stderr and "Traceback" not in bad.stderr
+    for seed in (1, 2):
+        with open(tmp_path / f"bad{seed}" / "summary.json") as f:
+            assert json.load(f)["status"] == "diverged"
