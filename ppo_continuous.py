@@ -20,6 +20,13 @@ More envs per run: `--num-envs N` steps N copies of the task in this process (`-
 default) or in envpool's C++ threads (`--env-backend envpool`, MuJoCo tasks, `pip install -e ".[envpool]"`).
 Either way every env has its own normalisation statistics, as in CleanRL, and resets in the step that
 ends its episode.
+
+More seeds per process: `--num-seeds S` trains seeds --seed .. --seed + S - 1 of this configuration at
+once, each the run a single run of that seed is, with one run directory each (`--exp-name` then needs
+`{seed}`). At PPO's sizes an op costs the same for S networks as for one, so the seeds' actors and
+critics are batched matmuls over their stacked parameters (FlatAdam's (S, P) buffer, PackedMLP) and the
+head sees (S, B, ...) outputs; everything per seed (envs, streams, Adam row, target_kl, divergence)
+stays per seed. S = 1 is the same code.
 """
 
 import argparse
