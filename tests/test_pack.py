@@ -125,7 +125,12 @@ def test_a_seed_s_own_shuffle_stream_is_the_global_one():
 
 
 def test_each_seed_gets_a_complete_run_directory(tmp_path):
-    summaries = packed(tmp_path, seed=3, num_seeds=3, policy="beta", total_timesteps=512, **TOY)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        summaries = pc.train(pc.Args(logdir=str(tmp_path), seed=3, num_seeds=3, policy="beta",
+                                     total_timesteps=512, **TOY))  # fmt: skip
+    progress = printed.getvalue().splitlines()
+    assert len(progress) == 2 and all("[beta ToyTarget-v0 3 seeds from 3] step" in line for line in progress)
     assert [s["seed"] for s in summaries] == [3, 4, 5]
     for s in summaries:
         path = tmp_path / s["run_dir"]
