@@ -695,7 +695,7 @@ def train(args: Args) -> dict | list[dict]:
     # The S seeds' networks and head as one, on the optimizer's (S, ...) views of their parameters
     actor, critic = PackedMLP(optimizer.stacked, "actor"), PackedMLP(optimizer.stacked, "critic")
     head = packed_head([agent.head for agent in agents], optimizer.stacked)
-    obs_shape, act_dim = envs[0].single_observation_space.shape, envs[0].single_action_space.shape[0]
+    obs_shape, act_dim = envs[0].single_observation_space.shape, head.act_dim
 
     # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views.
     obs, samples = np.zeros((S, T, E) + obs_shape, np.float32), np.zeros((S, T, E, act_dim), np.float32)
