@@ -520,7 +520,7 @@ def _sum_to(g, shape):
     """g summed down to `shape`, the shape it was broadcast from: over the batch for a log_std of shape
     (act_dim,), and over each seed's batch only for a packed trainer's per-seed (S, 1, act_dim)."""
     if g.ndim > len(shape):
-        g = g.reshape(-1, *g.shape[g.ndim - len(shape):]).sum(0)
+        g = g.reshape(-1, *g.shape[g.ndim - len(shape) :]).sum(0)
     axes = tuple(i for i, n in enumerate(shape) if n == 1 and g.shape[i] != 1)
     if not axes:
         return g

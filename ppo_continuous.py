@@ -218,7 +218,7 @@ class MLP(nn.Module):
 
     def numpy_forward(self):
         """The same forward in numpy, on views of the live weights, for the rollout's batch of one: there
-        torch's per-op overhead (~6 us an op on this CPU) is most of the cost, ~35 us against ~8 us."""
+        torch's per-op overhead (~1.5 us an op on this CPU, array_ops) is most of the cost, ~35 us against ~8 us."""
         (w1, b1), (w2, b2), (w3, b3) = [
             (layer.weight.detach().numpy().T, layer.bias.detach().numpy())
             for layer in (self.l1, self.l2, self.l3)
@@ -723,8 +723,14 @@ def train(args: Args) -> dict | list[dict]:
                         # terminated or truncated, so a time-limit end is not bootstrapped either (V = 0).
                         next_done[i] = np.logical_or(terminations, truncations)
                         for _, episode in finished:
-                            logs[i].episode({"global_step": logs[i].global_step, "aBAR": episode["abar"],
-                                             "length": int(episode["l"]), "return": float(episode["r"])})
+                            logs[i].episode(
+                                {
+                                    "global_step": logs[i].global_step,
+                                    "aBAR": episode["abar"],
+                                    "length": int(episode["l"]),
+                                    "return": float(episode["r"]),
+                                }
+                            )
             update_start = time.perf_counter()
 
             # ------------------------------------------------------------------ batched pass
@@ -755,7 +761,8 @@ def train(args: Args) -> dict | list[dict]:
             returns = advantages + values
 
             b_advantages, b_returns, b_values = (
-                torch.from_numpy(x.reshape(S, -1)) for x in (advantages, returns, values))
+                torch.from_numpy(x.reshape(S, -1)) for x in (advantages, returns, values)
+            )
 
             # ------------------------------------------------------------------ update
             b_inds = np.tile(np.arange(batch_size), (S, 1))
@@ -770,7 +777,8 @@ def train(args: Args) -> dict | list[dict]:
                 perm = torch.from_numpy(b_inds)
                 e_obs, e_samples, e_logprobs, e_advantages, e_returns, e_values = (
                     x[seed_rows, perm]
-                    for x in (b_obs, b_samples, b_logprobs, b_advantages, b_returns, b_values))
+                    for x in (b_obs, b_samples, b_logprobs, b_advantages, b_returns, b_values)
+                )
                 stepping = None if active.all() else np.flatnonzero(active)  # None: every seed
                 for start in range(0, batch_size, minibatch_size):
                     mb = slice(start, start + minibatch_size)
@@ -913,7 +921,7 @@ def record_update(log: RunLog, row: dict, lr, seconds, iteration, samples, obs, 
     (None if it did not diverge)."""
     for phase, value in seconds.items():
         log.seconds[phase] += value
-    # TRY NOT TO MODIFY: record rewards for plotting purposes
+    # The update's row: the losses and diagnostics of updates.csv, TensorBoard and the progress line.
     sps = int(log.global_step / (time.time() - log.start_time))
     row = {"global_step": log.global_step, **row, "learning_rate": lr, "SPS": sps}
     log.update(row)
@@ -936,9 +944,10 @@ def print_progress(args: Args, logs: list, total_steps: int) -> None:
         f"[{args.policy} {args.env} {seeds}] step {logs[0].global_step:>8}/{total_steps} "
         f"| {sum(r['SPS'] for r in rows):>5} SPS | return(last 10) "
         f"{'   n/a' if not recent else f'{np.mean(recent):8.1f}'} "
-        + " | ".join(f"{name} {np.mean([r[key] for r in rows]):.3f}"
-                     for name, key in [("aBAR", "aBAR_rollout"), ("scale", "scale"),
-                                       ("action std", "action_std")]),
+        + " | ".join(
+            f"{name} {np.mean([r[key] for r in rows]):.3f}"
+            for name, key in [("aBAR", "aBAR_rollout"), ("scale", "scale"), ("action std", "action_std")]
+        ),
         flush=True,
     )
 
@@ -959,7 +968,10 @@ def finish_seed(args: Args, log: RunLog, agent: Agent, envs) -> None:
         from evaluate import EVAL_SEED_OFFSET, run_episodes
 
         eval_returns, eval_abars = run_episodes(
-            make_env(args.env, args.gamma)(), agent, envs.obs_rms(0), args.eval_episodes,
+            make_env(args.env, args.gamma)(),
+            agent,
+            envs.obs_rms(0),
+            args.eval_episodes,
             args.seed + EVAL_SEED_OFFSET,
         )
         for idx, episodic_return in enumerate(eval_returns):

@@ -68,8 +68,10 @@ def main():
                 for p in policies:
                     runs[p, s].append(packed_sps(opts.env, p, s, backend, opts.iterations))
                     print(f"  {backend} {p} S={s}: {runs[p, s][-1]:.0f} steps/s", file=sys.stderr, flush=True)
-        print(f"\n{opts.env}, default config, env backend {backend}, {opts.iterations} x 2048 steps a seed, "
-              f"{opts.repeats} repeats, alternating; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
+        print(
+            f"\n{opts.env}, default config, env backend {backend}, {opts.iterations} x 2048 steps a seed, "
+            f"{opts.repeats} repeats, alternating; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}"
+        )
         print(f"env-only floor (the trainer's wrapped vector env, random actions): {floor:.0f} steps/s\n")
         top = 8 if 8 in seeds else seeds[-1]  # the S the goal is stated at
         print("| head | " + " | ".join(f"S = {s}" for s in seeds)

@@ -111,7 +111,9 @@ def main():
         sps, (rollout, env, update), _ = sorted(runs[policy])[len(runs[policy]) // 2]
         ratios = sorted(r[2] for r in runs[policy])
         ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
-        print(f"| {policy} | {sps:.0f} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |")
+        print(
+            f"| {policy} | {sps:.0f} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |"
+        )
 
 
 class Turns:
@@ -188,6 +190,7 @@ def interleaved_run(opts, policies, real_make_envs, real_adam) -> dict:
         shares = (sec["rollout"] / busy, timed[policy].step_seconds / busy, sec["update"] / busy)
         out[policy] = (summaries[policy]["global_step"] / busy, shares)
     return out
+
 
 if __name__ == "__main__":
     main()

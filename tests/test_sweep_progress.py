@@ -72,7 +72,9 @@ def run_logged(backend, specs, clock, pack=1):
 
 
 def test_run_all_prints_elapsed_time_and_eta_on_a_fake_clock(tmp_path):
-    write_run(tmp_path / spec(1).run_id, "ToyTarget-v0", "gaussian", 1, total_timesteps=1000)  # complete: skipped
+    write_run(
+        tmp_path / spec(1).run_id, "ToyTarget-v0", "gaussian", 1, total_timesteps=1000
+    )  # complete: skipped
     backend = FakeBackend(tmp_path, {2: ("failed", 2), 3: ("done", 10), 4: ("done", 30)})
     clock = iter([100.0, 102.0, 112.0, 142.0]).__next__  # the start, then one reading per finished run
     results, lines = run_logged(backend, [spec(s) for s in (1, 2, 3, 4)], clock)

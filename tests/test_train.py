@@ -7,8 +7,8 @@ error path.
 """
 
 import contextlib
-import dataclasses
 import csv
+import dataclasses
 import errno
 import importlib.util
 import io
@@ -134,7 +134,9 @@ def test_abar_at_initialisation(tmp_path):
 
 # ----------------------------------------------------------------------- autoreset
 def test_same_step_autoreset_returns_the_next_episodes_first_observation():
-    envs = envlib.SameStepVectorEnv([lambda: gym.wrappers.RecordEpisodeStatistics(gym.make("ToyTarget-v0"))] * 2)
+    envs = envlib.SameStepVectorEnv(
+        [lambda: gym.wrappers.RecordEpisodeStatistics(gym.make("ToyTarget-v0"))] * 2
+    )
     obs = envs.reset(seed=0)
     np.testing.assert_array_equal(obs, [[0, 1], [0, 1]])  # phase t/T, 1 - t/T
     for t in range(1, 33):
@@ -513,9 +515,7 @@ def test_same_seed_same_run(tmp_path):
     assert a["final_return"] == b["final_return"] and a["path"] != b["path"]
 
     def no_sps(summary):
-        return [
-            {k: v for k, v in r.items() if k != "SPS"} for r in read_csv(summary["path"], "updates.csv")
-        ]
+        return [{k: v for k, v in r.items() if k != "SPS"} for r in read_csv(summary["path"], "updates.csv")]
 
     assert no_sps(a) == no_sps(b)
     assert read_csv(a["path"], "episodes.csv") == read_csv(b["path"], "episodes.csv")
@@ -660,7 +660,10 @@ def test_flat_adam_is_torch_adam_with_clip_grad_norm():
 def test_one_sample_running_mean_std_is_gymnasium_s():
     rng = np.random.default_rng(0)
     for shape, dtype in [((17,), np.float32), ((), np.float64)]:
-        mine, ref = envlib.OneSampleRunningMeanStd(shape=shape), gym.wrappers.utils.RunningMeanStd(shape=shape)
+        mine, ref = (
+            envlib.OneSampleRunningMeanStd(shape=shape),
+            gym.wrappers.utils.RunningMeanStd(shape=shape),
+        )
         for _ in range(500):
             x = (rng.normal(3.0, 5.0, (1,) + shape)).astype(dtype)
             mine.update(x)
@@ -706,8 +709,13 @@ def test_entropy_bonus_reaches_the_gradient(tmp_path):
 
 def test_help_lists_every_flag_with_its_docstring_and_the_registered_heads():
     """--help comes from the dataclass (tyro): each field's flag and the first words of its docstring."""
-    out = subprocess.run([sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--help"], capture_output=True,
-                         text=True, env={**os.environ, "COLUMNS": "200"}, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "ppo_continuous.py"), "--help"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "COLUMNS": "200"},
+        check=True,
+    ).stdout
     for field in dataclasses.fields(pc.Args):
         assert "--" + field.name.replace("_", "-") in out, field.name
     assert "total timesteps of the experiments" in out
