@@ -165,9 +165,10 @@ class Head(nn.Module):
             return lambda out, rng=None, noise=None: self.sample(
                 torch.from_numpy(out), None if noise is None else torch.from_numpy(noise)
             ).numpy()
-        log_std = self.log_std.detach().numpy().copy() if self.has_log_std else None
-        if log_std is not None and self.sample_in_float64:
-            log_std = log_std.astype(np.float64)  # once, not per step
+        log_std = None
+        if self.has_log_std:  # a copy, frozen; in the draw's float64 once rather than per step
+            log_std = self.log_std.detach().numpy()
+            log_std = log_std.astype(np.float64) if self.sample_in_float64 else log_std.copy()
 
         def draw(out, rng=None, noise=None):
             if noise is None:
@@ -246,7 +247,8 @@ class GaussianHead(Head):
         return mu + sigma * noise
 
     def sigma(self, out: torch.Tensor) -> torch.Tensor:
-        return self.log_std.exp().expand_as(out)
+        """The scale as params() forms it, for log_prob, entropy, scale and action_std alike."""
+        return self.params(out, self.log_std)[1].expand_as(out)
 
     def dist(self, out: torch.Tensor) -> Distribution:
         """Per-dimension distribution of the stored sample."""
