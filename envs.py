@@ -9,9 +9,11 @@ its own normalisation statistics, as in CleanRL.
 
 import ctypes.util
 import importlib
+import itertools
 import os
 import re
 import sys
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -73,9 +75,20 @@ def one_sample_update(mean, var, count, x):
     """
     delta = x - mean
     tot_count = count + 1
-    mean = mean + delta / tot_count
-    var = (var * count + np.square(delta) * count / tot_count) / tot_count
-    return mean, var, tot_count
+    mean = mean + delta / _weak(tot_count, delta)
+    m2 = var * _weak(count, var) + np.square(delta) * _weak(count, delta) / _weak(tot_count, delta)
+    return mean, m2 / _weak(tot_count, m2), tot_count
+
+
+def _weak(count, like):
+    """count in like's dtype: gymnasium's count is a Python float, which numpy casts to the other operand's
+    dtype (float32 for float32 observations); a per-env count array is float64, cast here to the same effect."""
+    return count if isinstance(count, float) or count.dtype == like.dtype else count.astype(like.dtype)
+
+
+def _clip10(x: np.ndarray) -> np.ndarray:
+    """x clipped to [-10, 10] in place (make_env's clips; np.clip's dispatch costs ~3 us a call here)."""
+    return np.minimum(np.maximum(x, -10, out=x), 10, out=x)
 
 
 class OneSampleRunningMeanStd(gym.wrappers.utils.RunningMeanStd):
@@ -206,8 +219,20 @@ def make_env(env_id: str, gamma: float, video_dir: str | None = None, name_prefi
     return thunk
 
 
-class SameStepVectorEnv:
-    """num_envs environments stepped in turn, each reset in the same step that ends its episode.
+class StepTimer:
+    """The wall time a vector env spends in step(), for the trainer's summary (seconds.env)."""
+
+    step_seconds = 0.0
+
+    def take_step_seconds(self) -> float:
+        """The time in step() since the last call."""
+        seconds, self.step_seconds = self.step_seconds, 0.0
+        return seconds
+
+
+class SameStepVectorEnv(StepTimer):
+    """num_envs environments of make_env's stack (gymnasium's wrappers) stepped in turn, each reset in the
+    same step that ends its episode: make_envs's vector env for one env, and VectorEnv's reference.
 
     This is gymnasium's SyncVectorEnv with autoreset_mode=SAME_STEP, cut down to what the loop uses.
     Same-step, because gymnasium 1.x defaults to next-step autoreset: the step after an episode ends
@@ -215,7 +240,9 @@ class SameStepVectorEnv:
     stores one junk transition per episode. Here every step is a real transition: the step that ends an
     episode returns the next episode's first observation and the finished episode's statistics. Not
     SyncVectorEnv itself, because its per-step info merging makes the wrapped env's step 25% slower at
-    one env (~35 us a step here) and 12% at 8 envs (benchmarks/bench_vec.py).
+    one env (~35 us a step here) and 12% at 8 envs (benchmarks/bench_vec.py). For one env, gymnasium's
+    wrappers (~25 us a step) cost less than VectorEnv's numpy over all envs, ~13 us a step more; from two
+    envs on VectorEnv costs less per env (benchmarks/bench_vec.py).
     """
 
     def __init__(self, env_fns):
@@ -225,16 +252,18 @@ class SameStepVectorEnv:
         self.single_action_space = self.envs[0].action_space
         self._obs = np.zeros((self.num_envs,) + self.single_observation_space.shape, np.float32)
 
-    def reset(self, seed: int) -> np.ndarray:
-        """Env i is seeded with seed + i, as SyncVectorEnv does."""
+    def reset(self, seed) -> np.ndarray:
+        """Env i is seeded with seed + i (as SyncVectorEnv does), or with seed[i] for a list."""
+        seeds = [seed + i for i in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed)
         for i, env in enumerate(self.envs):
-            self._obs[i] = env.reset(seed=seed + i)[0]
+            self._obs[i] = env.reset(seed=int(seeds[i]))[0]
         return self._obs
 
     def step(self, actions: np.ndarray):
         """Returns (obs, rewards, terminations, truncations, finished); finished lists (env index,
         RecordEpisodeStatistics' "episode" info) of the episodes that ended in this step. The returned obs
         array is reused by the next step: copy it before stepping again."""
+        start = time.perf_counter()
         rewards = np.zeros(self.num_envs, np.float32)
         terminations = np.zeros(self.num_envs, bool)
         truncations = np.zeros(self.num_envs, bool)
@@ -246,7 +275,11 @@ class SameStepVectorEnv:
                 finished.append((i, info["episode"]))
                 obs, _ = env.reset()
             self._obs[i] = obs
+        self.step_seconds += time.perf_counter() - start
         return self._obs, rewards, terminations, truncations, finished
+
+    def stop(self, ids) -> None:
+        """Nothing to do: the trainer stops stepping envs only of a packed run, which is a VectorEnv."""
 
     def obs_rms(self, i: int) -> gym.wrappers.utils.RunningMeanStd:
         """Env i's observation statistics (each env has its own, as in CleanRL)."""
@@ -278,39 +311,125 @@ def import_envpool():
     return envpool
 
 
-class EnvPoolVectorEnv:
-    """num_envs copies of a task stepped by envpool in C++ threads, seen by the loop as SameStepVectorEnv.
+class GymPool:
+    """envpool's pool interface over gymnasium tasks stepped in turn, for --env-backend gym: gym.make's raw
+    task (its time limit included), or the recorded one for a video directory, observations flattened
+    (dm_control's dicts through FlattenObservation). A stopped env is not stepped any more."""
 
-    make_env's wrappers, done here in numpy over all envs at once: actions rescaled from [-1, 1] (the same
-    gymnasium function as RescaleAction), episode return, length and aBAR, observations and rewards
-    normalised (gymnasium's arithmetic, one_sample_update, in float64 as gymnasium's is for MuJoCo's
-    float64 observations) and clipped at 10. The statistics are per env, one row each, as each of
-    SameStepVectorEnv's envs has its own wrappers (CleanRL's semantics); tests/test_train.py checks this
-    class against SameStepVectorEnv on the same envs. envpool itself resets an env on the step after its
-    episode ends, which would store a junk transition; here the step that ends an episode resets that env
-    at once (envpool's reset of those env ids), as SameStepVectorEnv does.
+    def __init__(self, env_id: str, video_dirs: list):
+        self.envs = []
+        try:
+            for video_dir in video_dirs:
+                env = make_raw_env(env_id) if video_dir is None else recorded(env_id, video_dir, "rl-video")
+                if not isinstance(env.observation_space, gym.spaces.Box):
+                    env = gym.wrappers.FlattenObservation(env)
+                self.envs.append(env)
+        except BaseException:
+            self.close()
+            raise
+        self.action_space = self.envs[0].action_space
+        space = self.envs[0].observation_space
+        self.obs_dtype, self.obs_dim = space.dtype, int(np.prod(space.shape))
+        self.stopped = np.zeros(len(self.envs), bool)
+        self._obs = np.zeros((len(self.envs), self.obs_dim), self.obs_dtype)
+
+    def reset_all(self, seeds) -> np.ndarray:
+        for i, (env, seed) in enumerate(zip(self.envs, seeds)):
+            self._obs[i] = env.reset(seed=int(seed))[0].reshape(-1)
+        return self._obs.copy()
+
+    def reset(self, ids) -> np.ndarray:
+        return np.stack([self.envs[i].reset()[0].reshape(-1) for i in ids])
+
+    def step(self, actions: np.ndarray):
+        n = len(self.envs)
+        rewards, terminations, truncations = np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
+        for i, env in enumerate(self.envs):
+            if not self.stopped[i]:
+                obs, rewards[i], terminations[i], truncations[i], _ = env.step(actions[i])
+                self._obs[i] = obs.reshape(-1)
+        return self._obs.copy(), rewards, terminations, truncations
+
+    def close(self):
+        for env in self.envs:
+            env.close()
+
+
+class EnvPools:
+    """envpool's pools seen as one pool of all the envs: a pool per run of consecutive env seeds, because
+    envpool seeds env i of a pool with its seed + i (a packed run of one env a seed is one pool). A
+    stopped env is stepped with zero actions (a pool steps all its envs)."""
+
+    def __init__(self, envpool, env_id: str, num_envs: int):
+        self.envpool, self.env_id, self.num_envs = envpool, env_id, num_envs
+        spec = envpool.make_spec(env_id)
+        self.action_space = spec.gymnasium_action_space
+        self.obs_dtype = spec.gymnasium_observation_space.dtype
+        self.obs_dim = int(np.prod(spec.gymnasium_observation_space.shape))
+        self.pools = []  # (pool, its first env's index, one past its last's); made in reset_all
+        self.stopped = np.zeros(num_envs, bool)
+
+    def reset_all(self, seeds) -> np.ndarray:
+        self.close()
+        breaks = [0, *(i for i in range(1, len(seeds)) if seeds[i] != seeds[i - 1] + 1), len(seeds)]
+        for lo, hi in itertools.pairwise(breaks):
+            pool = self.envpool.make(self.env_id, env_type="gymnasium", num_envs=hi - lo, seed=int(seeds[lo]))
+            self.pools.append((pool, lo, hi))
+        return np.concatenate([pool.reset()[0].reshape(hi - lo, -1) for pool, lo, hi in self.pools])
+
+    def reset(self, ids) -> np.ndarray:
+        obs = np.zeros((len(ids), self.obs_dim), self.obs_dtype)
+        for pool, lo, hi in self.pools:
+            mine = np.flatnonzero((ids >= lo) & (ids < hi))
+            if len(mine):
+                obs[mine] = pool.reset((ids[mine] - lo).astype(np.int32))[0].reshape(len(mine), -1)
+        return obs
+
+    def step(self, actions: np.ndarray):
+        if self.stopped.any():
+            actions = np.where(self.stopped[:, None], 0, actions).astype(actions.dtype)
+        results = [pool.step(actions[lo:hi])[:4] for pool, lo, hi in self.pools]
+        obs, rewards, terminations, truncations = (np.concatenate(part) for part in zip(*results))
+        return obs.reshape(self.num_envs, -1), rewards.astype(np.float64), terminations, truncations
+
+    def close(self):
+        for pool, _, _ in self.pools:
+            pool.close()
+        self.pools = []
+
+
+class VectorEnv(StepTimer):
+    """num_envs tasks behind make_env's wrappers, the wrappers done in numpy over all envs at once, each
+    env reset in the same step that ends its episode. The tasks are a pool (GymPool or EnvPools, one
+    interface: envpool's).
+
+    make_env's wrappers: actions rescaled from [-1, 1] (the same gymnasium function as RescaleAction),
+    episode return, length and aBAR, observations and rewards normalised (gymnasium's arithmetic,
+    one_sample_update, in the observation's dtype as gymnasium's is) and clipped at 10. The statistics are
+    per env, one row each, as each env of CleanRL's has its own wrappers; tests/test_train.py checks this
+    class against SameStepVectorEnv (gymnasium's wrappers) on the same envs. In numpy over all envs,
+    because a packed run steps all its seeds' envs as one: the wrappers cost their ops once a step,
+    not once an env (gymnasium's stack is ~25 us a step here). Same-step resets: gymnasium 1.x resets
+    an env on the step after its episode ends (and so does envpool), which would store one junk
+    transition per episode; here the step that ends an episode returns the next episode's first
+    observation and the finished episode's statistics.
     """
 
-    def __init__(self, env_id: str, num_envs: int, gamma: float):
-        self.envpool = import_envpool()
-        if env_id not in self.envpool.list_all_envs():
-            raise ConfigError(f"envpool has no task {env_id!r} (its MuJoCo tasks are the gymnasium ids, e.g. "
-                              "HalfCheetah-v4): use --env-backend gym")  # fmt: skip
-        spec = self.envpool.make_spec(env_id)
-        check_action_space(env_id, spec.gymnasium_action_space)
+    def __init__(self, pool, num_envs: int, gamma: float):
+        self.pool, self.num_envs, self.gamma = pool, num_envs, gamma
+        space = pool.action_space
         # The bounds are read from the task, as make_env does, and the head's [-1, 1] mapped onto them
         # (bounds in the space's dtype, so gymnasium does not warn of a cast).
-        space = spec.gymnasium_action_space
         one = space.dtype.type(1)
         _, _, self._to_env = gym.wrappers.utils.rescale_box(space, -one, one)
-        self.env_id, self.num_envs, self.gamma = env_id, num_envs, gamma
-        self.pool = None  # envpool seeds its envs when it makes them: made in reset(seed)
-        obs_shape = (int(np.prod(spec.gymnasium_observation_space.shape)),)
+        obs_shape = (pool.obs_dim,)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, obs_shape, np.float32)
         self.single_action_space = gym.spaces.Box(np.float32(-1), np.float32(1), space.shape, np.float32)
-        # RunningMeanStd's initial statistics (count 1e-4), one row per env.
-        self.obs_mean = np.zeros((num_envs,) + obs_shape)
-        self.obs_var = np.ones((num_envs,) + obs_shape)
+        # RunningMeanStd's initial statistics (count 1e-4), one row per env; gymnasium's are float32 and
+        # take the observations' dtype from the first update (float64 for MuJoCo's).
+        stats = np.result_type(pool.obs_dtype, np.float32)
+        self.obs_mean = np.zeros((num_envs,) + obs_shape, stats)
+        self.obs_var = np.ones((num_envs,) + obs_shape, stats)
         self.obs_count = np.full((num_envs, 1), 1e-4)
         self.ret_mean, self.ret_var = np.zeros(num_envs), np.ones(num_envs)
         self.ret_count = np.full(num_envs, 1e-4)
@@ -319,81 +438,100 @@ class EnvPoolVectorEnv:
         self.episode_length = np.zeros(num_envs, int)
         self.episode_at_bound = np.zeros(num_envs, int)
 
-    def _normalize_obs(self, obs: np.ndarray, ids) -> np.ndarray:
-        """NormalizeObservation (epsilon 1e-8) and the clip at 10, for the envs ids (a slice or indices)."""
-        obs = obs.reshape(len(obs), -1)  # as FlattenObservation
-        mean, var, count = one_sample_update(self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids], obs)
-        self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids] = mean, var, count
-        return np.float32((obs - mean) / np.sqrt(var + 1e-8)).clip(-10, 10)
+    def _normalize_obs(self, obs: np.ndarray, ids=None) -> np.ndarray:
+        """NormalizeObservation (epsilon 1e-8) and the clip at 10, for every env or for the envs ids."""
+        if ids is None:
+            mean, var, count = one_sample_update(self.obs_mean, self.obs_var, self.obs_count, obs)
+            self.obs_mean, self.obs_var, self.obs_count = mean, var, count
+        else:
+            mean, var, count = one_sample_update(
+                self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids], obs
+            )
+            self.obs_mean[ids], self.obs_var[ids], self.obs_count[ids] = mean, var, count
+        return _clip10(np.float32((obs - mean) / np.sqrt(var + 1e-8)))
 
     def _reset_episodes(self, ids) -> None:
         self.episode_return[ids] = 0.0
         self.episode_length[ids] = 0
         self.episode_at_bound[ids] = 0
 
-    def reset(self, seed: int) -> np.ndarray:
-        """Env i is seeded with seed + i, as envpool (and SyncVectorEnv) do."""
-        if self.pool is not None:
-            self.pool.close()
-        self.pool = self.envpool.make(self.env_id, env_type="gymnasium", num_envs=self.num_envs, seed=seed)
-        obs, _ = self.pool.reset()
+    def reset(self, seed) -> np.ndarray:
+        """Env i is seeded with seed + i (as SyncVectorEnv and envpool do), or with seed[i] for a list."""
+        seeds = [seed + i for i in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed)
+        obs = self.pool.reset_all(seeds)
         self._reset_episodes(slice(None))
-        return self._normalize_obs(obs, slice(None))
+        return self._normalize_obs(obs)
 
     def step(self, actions: np.ndarray):
-        """As SameStepVectorEnv.step."""
-        obs, reward, terminations, truncations, _ = self.pool.step(self._to_env(actions))
-        reward = reward.astype(np.float64)
+        """Returns (obs, rewards, terminations, truncations, finished); finished lists (env index, {"r":
+        return, "l": length, "abar": aBAR}) of the episodes that ended in this step, whose envs' obs is
+        already the next episode's first (the final observation is dropped: CleanRL does not bootstrap
+        truncated episodes either)."""
+        start = time.perf_counter()
+        obs, reward, terminations, truncations = self.pool.step(self._to_env(actions))
         # RecordEpisodeStatistics (the raw reward) and RecordBoundaryRate (the [-1, 1] action).
         self.episode_return += reward
         self.episode_length += 1
-        self.episode_at_bound += np.count_nonzero(at_bound(actions), axis=1)
-        ended = np.flatnonzero(terminations | truncations)
+        self.episode_at_bound += at_bound(actions).sum(1)
+        done = terminations | truncations
+        ended = done.nonzero()[0] if done.any() else ()
         finished = [
             (i, {"r": self.episode_return[i], "l": self.episode_length[i],
                  "abar": self.episode_at_bound[i] / (self.episode_length[i] * actions[i].size)})
-            for i in ended
+            for i in ended if not self.pool.stopped[i]
         ]  # fmt: skip
-        obs = self._normalize_obs(obs, slice(None))
+        obs = self._normalize_obs(obs)
         # NormalizeReward: the reward over the running std of a discounted return that only termination ends.
         self.discounted_reward = self.discounted_reward * self.gamma * (1 - terminations) + reward
         self.ret_mean, self.ret_var, self.ret_count = one_sample_update(
             self.ret_mean, self.ret_var, self.ret_count, self.discounted_reward
         )
-        reward = (reward / np.sqrt(self.ret_var + 1e-8)).clip(-10.0, 10.0).astype(np.float32)
+        reward = _clip10(reward / np.sqrt(self.ret_var + 1e-8)).astype(np.float32)
         if len(ended):
-            # The final observation is dropped, as SameStepVectorEnv drops it.
-            reset_obs, _ = self.pool.reset(ended.astype(np.int32))
+            reset_obs = self.pool.reset(ended)
             self._reset_episodes(ended)
             obs[ended] = self._normalize_obs(reset_obs, ended)
+        self.step_seconds += time.perf_counter() - start
         return obs, reward, terminations, truncations, finished
 
+    def stop(self, ids) -> None:
+        """Stop stepping envs ids (a seed that ended in a packed run): their outputs mean nothing now."""
+        self.pool.stopped[ids] = True
+
     def obs_rms(self, i: int) -> gym.wrappers.utils.RunningMeanStd:
-        """Env i's observation statistics, as the RunningMeanStd that SameStepVectorEnv.obs_rms returns."""
+        """Env i's observation statistics, as the RunningMeanStd of make_env's NormalizeObservation."""
         rms = gym.wrappers.utils.RunningMeanStd(shape=self.single_observation_space.shape)
         rms.mean, rms.var = self.obs_mean[i].copy(), self.obs_var[i].copy()
         rms.count = float(self.obs_count[i, 0])
         return rms
 
     def close(self):
-        if self.pool is not None:
-            self.pool.close()
+        self.pool.close()
 
 
-def make_envs(env_id: str, num_envs: int, gamma: float, backend: str = "gym", video_dir: str | None = None):
-    """The vector env of --env-backend; with video_dir, env 0's episodes are recorded there (CleanRL's)."""
+def make_envs(env_id: str, num_envs: int, gamma: float, backend: str = "gym", video_dir=None) -> VectorEnv:
+    """The vector env of --env-backend. video_dir: a directory to record env 0's episodes in (CleanRL's), or
+    a list of one entry per env (None: not recorded; a packed run records each seed's env 0)."""
+    video_dirs = (
+        list(video_dir) if isinstance(video_dir, (list, tuple)) else [video_dir] + [None] * (num_envs - 1)
+    )
+    if backend == "gym" and num_envs == 1:
+        return SameStepVectorEnv([make_env(env_id, gamma, video_dirs[0])])
     if backend == "gym":
-        return SameStepVectorEnv(
-            [make_env(env_id, gamma, video_dir if i == 0 else None) for i in range(num_envs)]
-        )
+        return VectorEnv(GymPool(env_id, video_dirs), num_envs, gamma)
     if backend == "envpool":
-        if video_dir is not None:
+        if any(d is not None for d in video_dirs):
             raise ConfigError(
                 "--capture-video records gymnasium's env 0, and envpool's envs do not render: use "
                 "--env-backend gym, or train with --save-model and record afterwards with "
                 "`python evaluate.py RUN_DIR --capture-video` (gymnasium's env, for either backend)"
             )
-        return EnvPoolVectorEnv(env_id, num_envs, gamma)
+        envpool = import_envpool()
+        if env_id not in envpool.list_all_envs():
+            raise ConfigError(f"envpool has no task {env_id!r} (its MuJoCo tasks are the gymnasium ids, e.g. "
+                              "HalfCheetah-v4): use --env-backend gym")  # fmt: skip
+        check_action_space(env_id, envpool.make_spec(env_id).gymnasium_action_space)
+        return VectorEnv(EnvPools(envpool, env_id, num_envs), num_envs, gamma)
     raise ConfigError(f"unknown --env-backend {backend!r}: choose gym or envpool")
 
 

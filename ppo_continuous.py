@@ -546,10 +546,14 @@ class RunLog:
             writer.writeheader()
         self.episodes, self.updates = [], []  # rows of the two CSV files, for the summary
         self.global_step, self.start_time, self.train_seconds = 0, time.time(), None
-        self.seconds = {"rollout": 0.0, "update": 0.0}  # wall time of the two phases (update includes GAE)
+        # wall time of the two phases (update includes GAE), and of the rollout's env steps
+        self.seconds = {"rollout": 0.0, "env": 0.0, "update": 0.0}
         self.status, self.extra = "interrupted", {}  # extra: evaluation results, the divergence, the error
 
-    def episode(self, row: dict) -> None:
+    def episode(self, stats: dict) -> None:
+        """An episode that ended now: the vector env's statistics {"r": return, "l": length, "abar": aBAR}."""
+        row = {"global_step": self.global_step, "return": float(stats["r"]), "length": int(stats["l"]),
+               "aBAR": float(stats["abar"])}  # fmt: skip
         with StopSignals.deferred():
             self.episodes.append(row)
             self.csv[0].writerow(row)
@@ -631,29 +635,33 @@ def seed_args(args: Args) -> list[Args]:
 
 
 def make_seeds(runs: list[Args], run_dirs: list[str], wandb):
-    """Each seed's envs and Agent, made as a single run of it makes them (torch's generator seeded, then
-    used by the envs, the head and the networks in that order), one FlatAdam over all of them, and each
-    seed's RunLog (its directory made and locked); on failure what was made is closed again."""
+    """One vector env of every seed's envs (--num-envs each, seeded as its single run seeds them) and each
+    seed's Agent, made as a single run of it makes it (torch's generator seeded, then used by the head and
+    the networks in that order), one FlatAdam over all of them, and each seed's RunLog (its directory made
+    and locked); on failure what was made is closed again."""
     torch.backends.cudnn.deterministic = runs[0].torch_deterministic
     torch.set_num_threads(runs[0].torch_threads)
     hparams = dict(zip(["batch_size", "minibatch_size", "num_iterations"], batch_sizes(runs[0])))
-    envs, agents, logs = [], [], []
+    E = runs[0].num_envs
+    video_dirs = [os.path.join(d, "videos") if a.capture_video and i == 0 else None
+                  for a, d in zip(runs, run_dirs) for i in range(E)]  # fmt: skip
+    a = runs[0]
+    envs, agents, logs = make_envs(a.env, len(runs) * E, a.gamma, a.env_backend, video_dirs), [], []
     try:
-        for a, run_dir in zip(runs, run_dirs):
+        obs_dim = int(np.prod(envs.single_observation_space.shape))
+        act_dim = int(np.prod(envs.single_action_space.shape))
+        for a in runs:
             torch.manual_seed(a.seed)
-            video_dir = os.path.join(run_dir, "videos") if a.capture_video else None
-            envs.append(make_envs(a.env, a.num_envs, a.gamma, a.env_backend, video_dir))
-            act_dim = int(np.prod(envs[0].single_action_space.shape))
             try:
                 head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
             except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
                 raise ConfigError(str(e)) from e
-            agents.append(Agent(int(np.prod(envs[0].single_observation_space.shape)), head))
+            agents.append(Agent(obs_dim, head))
         optimizer = FlatAdam(agents, lr=runs[0].learning_rate, eps=1e-5)
         for a, run_dir in zip(runs, run_dirs):
             logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}))
     except BaseException:
-        for closable in envs + logs:
+        for closable in [envs, *logs]:
             closable.close()
         raise
     return envs, agents, optimizer, logs
@@ -671,7 +679,7 @@ def train(args: Args) -> dict | list[dict]:
     S, T, E = args.num_seeds, args.num_steps, args.num_envs
 
     # TRY NOT TO MODIFY: seeding. Per seed as a single run seeds, in the same order of use of torch's
-    # generator (envs, head, agent); the global numpy stream of CleanRL's shuffle is a RandomState per seed.
+    # generator (head, agent); the global numpy stream of CleanRL's shuffle is a RandomState per seed.
     random.seed(args.seed)
     np.random.seed(args.seed)  # no longer the shuffle's stream, but library code may draw from it
     rngs = [np.random.default_rng(a.seed) for a in runs]  # the rollout's action noise (numpy, see below)
@@ -680,7 +688,7 @@ def train(args: Args) -> dict | list[dict]:
     # The S seeds' networks and head as one, on the optimizer's (S, ...) views of their parameters
     actor, critic = PackedMLP(optimizer.stacked, "actor"), PackedMLP(optimizer.stacked, "critic")
     head = packed_head([agent.head for agent in agents], optimizer.stacked)
-    obs_shape, act_dim = envs[0].single_observation_space.shape, head.act_dim
+    obs_shape, act_dim = envs.single_observation_space.shape, head.act_dim
 
     # ALGO Logic: Storage setup, (seeds, steps, envs) as CleanRL's (steps, envs), in numpy with torch views.
     obs, samples = np.zeros((S, T, E) + obs_shape, np.float32), np.zeros((S, T, E, act_dim), np.float32)
@@ -693,7 +701,7 @@ def train(args: Args) -> dict | list[dict]:
 
     with ending(logs, envs, live):
         # TRY NOT TO MODIFY: start the game
-        next_obs = np.stack([env.reset(seed=a.seed) for env, a in zip(envs, runs)])
+        next_obs = envs.reset([a.seed + i for a in runs for i in range(E)]).reshape((S, E) + obs_shape)
         next_done = np.zeros((S, E), np.float32)
         for iteration in range(1, num_iterations + 1):
             # Annealing the rate if instructed to do so.
@@ -705,32 +713,27 @@ def train(args: Args) -> dict | list[dict]:
             # ------------------------------------------------------------------ rollout
             # Only the actor's forward and the head's sample per step, both in numpy on the parameters
             # as they are for this rollout (numpy_forward, Head.numpy_sampler), each seed's noise from its
-            # own generator; values and log-probs come batched below.
+            # own generator; values and log-probs come batched below. One env step for all seeds' envs.
             forward, draw = actor.numpy_forward(), head.numpy_sampler()
+            # the rollout's noise at once: a Generator's draws are a sequence, so the same as step by step
+            noise = np.stack([head.numpy_noise(rngs[i], (T, E), np.float32) for i in range(S)])
             with torch.inference_mode():
                 for step in range(T):
-                    obs[:, step] = next_obs
-                    dones[:, step] = next_done
-                    noise = np.stack([head.numpy_noise(rngs[i], (E,), np.float32) for i in range(S)])
-                    samples[:, step] = draw(forward(obs[:, step]), noise=noise)
-                    actions = head.env_action(torch.from_numpy(samples[:, step])).numpy()
                     for i in live:
                         logs[i].global_step += E
-                        next_obs[i], rewards[i, step], terminations, truncations, finished = envs[i].step(
-                            actions[i]
-                        )
-                        # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done =
-                        # terminated or truncated, so a time-limit end is not bootstrapped either (V = 0).
-                        next_done[i] = np.logical_or(terminations, truncations)
-                        for _, episode in finished:
-                            logs[i].episode(
-                                {
-                                    "global_step": logs[i].global_step,
-                                    "aBAR": episode["abar"],
-                                    "length": int(episode["l"]),
-                                    "return": float(episode["r"]),
-                                }
-                            )
+                    obs[:, step] = next_obs
+                    dones[:, step] = next_done
+                    samples[:, step] = draw(forward(obs[:, step]), noise=noise[:, step])
+                    actions = head.env_action(torch.from_numpy(samples[:, step])).numpy()
+                    next_obs, reward, terminations, truncations, finished = envs.step(
+                        actions.reshape(S * E, -1)
+                    )
+                    next_obs, rewards[:, step] = next_obs.reshape((S, E) + obs_shape), reward.reshape(S, E)
+                    # Truncation as CleanRL treats it, kept on purpose (the paper's PPO): done =
+                    # terminated or truncated, so a time-limit end is not bootstrapped either (V = 0).
+                    next_done = np.logical_or(terminations, truncations).reshape(S, E)
+                    for j, episode in finished:
+                        logs[j // E].episode(episode)
             update_start = time.perf_counter()
 
             # ------------------------------------------------------------------ batched pass
@@ -786,13 +789,9 @@ def train(args: Args) -> dict | list[dict]:
                     newlogprob = head.log_prob(out, e_samples[:, mb])
                     # With ent_coef 0 (the default) the entropy term of the loss is exactly 0 and only the
                     # last minibatch's value is logged (as CleanRL logs it): compute it there alone.
-                    if args.ent_coef != 0:
-                        entropy = head.entropy(out)
-                    elif start + minibatch_size == batch_size:
-                        with torch.no_grad():
-                            entropy = head.entropy(out)
-                    else:
-                        entropy = torch.zeros((S, 1))
+                    with torch.set_grad_enabled(args.ent_coef != 0):
+                        last = start + minibatch_size == batch_size
+                        entropy = head.entropy(out) if args.ent_coef != 0 or last else torch.zeros((S, 1))
                     newvalue = critic(e_obs[:, mb])
                     logratio = newlogprob - e_logprobs[:, mb]
                     ratio = logratio.exp()
@@ -846,7 +845,8 @@ def train(args: Args) -> dict | list[dict]:
                     active &= (approx_kl <= args.target_kl).numpy()
                 if not active.any():
                     break
-            seconds = {"rollout": update_start - rollout_start, "update": time.perf_counter() - update_start}
+            seconds = {"rollout": update_start - rollout_start, "env": envs.take_step_seconds(),
+                       "update": time.perf_counter() - update_start}  # fmt: skip
             diagnostics = {"aBAR_rollout": abar_rollout, "scale": scale, "action_std": action_std, **stats}
             rows = update_rows(diagnostics, ratios, ratio_active, args.clip_coef, returns, values)
             for i in list(live):
@@ -855,13 +855,13 @@ def train(args: Args) -> dict | list[dict]:
                 if diverged:  # ends this seed only
                     errors.append(diverged)
                     live.remove(i)
-                    envs[i].close()
+                    envs.stop(slice(i * E, (i + 1) * E))
             if not live:
                 break
             print_progress(args, [logs[i] for i in live], num_iterations * batch_size)
 
         for i in live:
-            finish_seed(runs[i], logs[i], agents[i], envs[i])
+            finish_seed(runs[i], logs[i], agents[i], envs.obs_rms(i * E))
     if errors:
         raise errors[0]
     results = [log.result for log in logs]
@@ -869,7 +869,7 @@ def train(args: Args) -> dict | list[dict]:
 
 
 @contextlib.contextmanager
-def ending(logs: list, envs: list, live: list):
+def ending(logs: list, envs, live: list):
     """The training block: SIGINT and SIGTERM interrupt it (StopSignals), torch.distributions' argument
     validation is off inside it, and every seed's summary is written when it ends, on success, signals
     and errors alike (an exception then propagates unchanged); the seeds still running are the ones an
@@ -893,8 +893,7 @@ def ending(logs: list, envs: list, live: list):
         signals.hold()
         for log in logs:
             log.close()
-        for i in live:
-            envs[i].close()
+        envs.close()
         torch.distributions.Distribution.set_default_validate_args(validate_args)
         signals.__exit__(*sys.exc_info())
 
@@ -952,15 +951,17 @@ def print_progress(args: Args, logs: list, total_steps: int) -> None:
     )
 
 
-def finish_seed(args: Args, log: RunLog, agent: Agent, envs) -> None:
-    """A seed's end of training: its model (--save-model), its evaluation (--eval-episodes), status."""
+def finish_seed(args: Args, log: RunLog, agent: Agent, obs_rms) -> None:
+    """A seed's end of training: its model (--save-model), its evaluation (--eval-episodes), status;
+    obs_rms: its env 0's observation statistics (per env, as CleanRL's), which --eval-episodes uses."""
     log.train_seconds = time.time() - log.start_time
     if args.save_model:
         model_path = os.path.join(log.run_dir, "agent.cleanrl_model")
         # clones: the parameters are views of the packed buffer, which torch.save would write whole
         torch.save({k: v.clone() for k, v in agent.state_dict().items()}, model_path)
-        rms = envs.obs_rms(0)  # the statistics are per env: env 0's, as --eval-episodes uses
-        np.savez(os.path.join(log.run_dir, "obs_rms.npz"), mean=rms.mean, var=rms.var, count=rms.count)
+        np.savez(
+            os.path.join(log.run_dir, "obs_rms.npz"), mean=obs_rms.mean, var=obs_rms.var, count=obs_rms.count
+        )
         print(f"model saved to {model_path}")
     if args.eval_episodes > 0:
         # evaluate.py's function, which `evaluate.py RUN_DIR` runs with the same seeds; imported here
@@ -970,7 +971,7 @@ def finish_seed(args: Args, log: RunLog, agent: Agent, envs) -> None:
         eval_returns, eval_abars = run_episodes(
             make_env(args.env, args.gamma)(),
             agent,
-            envs.obs_rms(0),
+            obs_rms,
             args.eval_episodes,
             args.seed + EVAL_SEED_OFFSET,
         )

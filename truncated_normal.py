@@ -377,13 +377,20 @@ def _narrow_moments(c: _Core):
     the density is ~ exp(-mid*y - y^2/2) for |y| <= w/2, smooth enough for 24 nodes.
     Returns (mask where this applies, E[y], Var[y]) with y = x' - mid.
     """
-    half, mid = c.w / 2, (c.a + c.b) / 2
-    narrow = (c.w <= 1) & (mid.abs() * c.w <= 2)
-    y = half[..., None] * torch.as_tensor(_GL_X, dtype=c.w.dtype)
-    f = torch.as_tensor(_GL_W, dtype=c.w.dtype) * torch.exp(-(mid[..., None] * y + y * y / 2).clamp(max=700))
-    f = f / f.sum(-1, keepdim=True)
-    e1 = (f * y).sum(-1)
-    return narrow, e1, (f * y * y).sum(-1) - e1 * e1
+    w, mid = torch.broadcast_tensors(c.w, (c.a + c.b) / 2)
+    narrow = (w <= 1) & (mid.abs() * w <= 2)
+    e1 = var = torch.zeros_like(mid)
+    if narrow.any():  # rare in a policy (scale >= half the interval): the 24 nodes only where needed
+        half, mid = w[narrow] / 2, mid[narrow]
+        y = half[..., None] * torch.as_tensor(_GL_X, dtype=mid.dtype)
+        f = torch.as_tensor(_GL_W, dtype=mid.dtype) * torch.exp(
+            -(mid[..., None] * y + y * y / 2).clamp(max=700)
+        )
+        f = f / f.sum(-1, keepdim=True)
+        e1_n = (f * y).sum(-1)
+        e1 = e1.masked_scatter(narrow, e1_n)
+        var = var.masked_scatter(narrow, (f * y * y).sum(-1) - e1_n * e1_n)
+    return narrow, e1, var
 
 
 def _std_variance(c: _Core) -> torch.Tensor:

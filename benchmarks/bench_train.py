@@ -2,25 +2,26 @@
 
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py                  # HalfCheetah-v4, 5 x 2048 steps
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py --iterations 10 --policies gaussian,sa-tgaussian
+    OMP_NUM_THREADS=1 python benchmarks/bench_train.py --policies gaussian --repo /path/to/old/checkout
 
-For each head it runs the real train() for N iterations of 2048 steps and prints its steps/s and the
-share of its time spent in the rollout (of which the env's step) and in the update (batched pass, GAE,
-10 epochs x 32 minibatches). Each head's training takes turns with a gaussian one, an iteration at a
-time (each in a thread of its own, only one running at any moment), so that load from elsewhere on
-this shared machine falls on both alike: steps/s is steps over the time inside the trainer's
-iterations (rollout + update, as its summary.json reports them), not the wall clock, which includes
-the other's turns. This is repeated --repeats times; the ratio to gaussian is the median over
-repeats of the ratio within a pair (with its range). In the same run it times two env-only loops with
-random actions, the yardsticks: the bare env (gym.make) and the trainer's wrapped vector env
-(normalisation wrappers, same-step autoreset), so a reader can see how close the trainer is to
-stepping the env alone.
+For each head it runs the real train() for N iterations of 2048 steps, each training in a fresh process,
+and prints its steps/s and the share of its time spent in the rollout (of which the env's step) and in
+the update (batched pass, GAE, 10 epochs x 32 minibatches), all as the run's summary.json reports them:
+steps/s is steps over the time inside the trainer's iterations (rollout + update), not the wall clock.
+The runs alternate (every head, and every checkout, once per repeat), so that load from elsewhere on this
+shared machine falls on all alike; each figure is the median over --repeats, and a ratio is the median
+of the ratios within a repeat (with its range). With --repo, the same trainings run on another checkout
+too (a before/after in one run; its rows are marked with its path). In the same run it times two env-only
+loops with random actions, the yardsticks: the bare env (gym.make) and the trainer's wrapped vector env
+(gymnasium's wrappers, same-step autoreset), so a reader can see how close the trainer is to stepping
+the env alone.
 """
 
 import argparse
+import json
 import os
+import subprocess
 import sys
-import tempfile
-import threading
 import time
 
 import numpy as np
@@ -44,29 +45,37 @@ def env_loop_sps(env, steps: int, action_shape, vector: bool) -> float:
     return steps / (time.perf_counter() - start)
 
 
-class TimedEnvs:
-    """Wraps the trainer's vector env and adds up the time spent in step()."""
+TRAIN = """
+import contextlib, io, json, sys, tempfile, warnings
+warnings.simplefilter("ignore")
+sys.path.insert(0, sys.argv[1])
+import ppo_continuous as pc
+with tempfile.TemporaryDirectory() as logdir, contextlib.redirect_stdout(io.StringIO()):
+    summary = pc.train(pc.Args(env=sys.argv[2], policy=sys.argv[3], logdir=logdir,
+                               total_timesteps=int(sys.argv[4]) * pc.Args().num_steps))
+print(json.dumps({"steps": summary["global_step"], **summary["seconds"]}))
+"""
 
-    def __init__(self, envs):
-        self.envs, self.step_seconds = envs, 0.0
 
-    def step(self, actions):
-        start = time.perf_counter()
-        result = self.envs.step(actions)
-        self.step_seconds += time.perf_counter() - start
-        return result
-
-    def __getattr__(self, name):
-        return getattr(self.envs, name)
+def timed_run(repo: str, env: str, policy: str, iterations: int) -> tuple:
+    """One training in a fresh process on the checkout repo: (steps/s, (rollout, env, update) shares);
+    the env share is None for a checkout whose summary does not report it."""
+    out = subprocess.run([sys.executable, "-c", TRAIN, repo, env, policy, str(iterations)],
+                         capture_output=True, text=True, check=True, env=dict(os.environ))  # fmt: skip
+    sec = json.loads(out.stdout.strip().splitlines()[-1])
+    busy = sec["rollout"] + sec["update"]
+    env_share = sec["env"] / busy if "env" in sec else None
+    return sec["steps"] / busy, (sec["rollout"] / busy, env_share, sec["update"] / busy)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="HalfCheetah-v4")
-    parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of num_steps (>= 5)")
+    parser.add_argument("--iterations", type=int, default=5, help="PPO iterations of num_steps")
     parser.add_argument("--policies", default=",".join(HEADS), help="comma-separated heads")
     parser.add_argument("--env-steps", type=int, default=10_000, help="steps of each env-only loop")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of each head with gaussian")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each head (alternating)")
+    parser.add_argument("--repo", action="append", default=[], help="another checkout to time as well")
     opts = parser.parse_args()
     if os.environ.get("OMP_NUM_THREADS") != "1":
         print("note: run with OMP_NUM_THREADS=1 for the figures the README quotes", file=sys.stderr)
@@ -80,116 +89,38 @@ def main():
     envs.close()
 
     policies = opts.policies.split(",")
-    assert defaults.anneal_lr, "the turns are taken where the trainer sets the annealed learning rate"
-    # Each head trains in turns with gaussian alone, a pair at a time: with more heads in the rotation,
-    # each head's own code (scipy.special for the truncated heads) would be evicted from the CPU caches
-    # by the others' between two of its iterations, which a training that runs alone does not see.
-    others = [p for p in policies if p != "gaussian"] or policies
-    runs = {p: [] for p in policies}  # policy -> [(steps/s, shares, ratio to gaussian in its pair)]
-    real_make_envs, real_adam = pc.make_envs, pc.FlatAdam
-    try:
-        for _ in range(opts.repeats):
-            for policy in others:
-                pair = ["gaussian", policy] if "gaussian" in policies and policy != "gaussian" else [policy]
-                result = interleaved_run(opts, pair, real_make_envs, real_adam)
-                for p in pair:
-                    runs[p].append(result[p] + (result[p][0] / result[pair[0]][0],))
-    finally:
-        pc.make_envs, pc.FlatAdam = real_make_envs, real_adam
+    here = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+    repos = [here, *opts.repo]
+    runs = {(r, p): [] for r in repos for p in policies}  # -> [(steps/s, shares)]
+    for _ in range(opts.repeats):
+        for p in policies:
+            for r in repos:
+                runs[r, p].append(timed_run(r, opts.env, p, opts.iterations))
+                print(f"  {p} {r}: {runs[r, p][-1][0]:.0f} steps/s", file=sys.stderr, flush=True)
 
-    threads = os.environ.get("OMP_NUM_THREADS")
-    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps per head and run, "
-          f"each head taking turns with gaussian an iteration at a time, {opts.repeats} repeats, "
-          f"torch threads {defaults.torch_threads}, OMP_NUM_THREADS={threads}")  # fmt: skip
+    print(f"\n{opts.env}, default config, {opts.iterations} x {defaults.num_steps} steps a run, "
+          f"{opts.repeats} repeats, alternating, torch threads {defaults.torch_threads}, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")  # fmt: skip
     print(f"env-only loop, bare env (gym.make):          {raw_sps:7.0f} steps/s")
     print(f"env-only loop, trainer's wrapped vector env: {wrapped_sps:7.0f} steps/s\n")
-    print("steps/s and shares: each head's median run; vs gaussian: the median over repeats of the ratio")
-    print("to the gaussian run it took turns with (with its range)\n")
-    print("| head | steps/s | vs gaussian | us/step | rollout | of which env step | update (incl. GAE) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for policy in policies:
-        sps, (rollout, env, update), _ = sorted(runs[policy])[len(runs[policy]) // 2]
-        ratios = sorted(r[2] for r in runs[policy])
-        ratio = f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
-        print(
-            f"| {policy} | {sps:.0f} | {ratio} | {1e6 / sps:.0f} | {rollout:.0%} | {env:.0%} | {update:.0%} |"
-        )
+    print("steps/s and shares: the median run; ratios: the median over repeats of the ratio within a")
+    print("repeat (with its range)\n")
+    base = "gaussian" if "gaussian" in policies else policies[0]
+    print(f"| head | checkout | steps/s | vs {base} | vs this tree | us/step | rollout | of which env step "
+          "| update (incl. GAE) |")  # fmt: skip
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for r in repos:
+        for p in policies:
+            sps, (rollout, env, update) = sorted(runs[r, p])[len(runs[r, p]) // 2]
+            print(f"| {p} | {'this tree' if r == here else r} | {sps:.0f} | {ratio(runs[r, p], runs[r, base])} "
+                  f"| {ratio(runs[r, p], runs[here, p])} | {1e6 / sps:.0f} | {rollout:.0%} "
+                  f"| {'n/a' if env is None else f'{env:.0%}'} | {update:.0%} |")  # fmt: skip
 
 
-class Turns:
-    """Round-robin turns between threads, one PPO iteration each: a thread calls take(name) at the
-    start of each of its iterations (which hands the turn on after its first) and leave(name) when done."""
-
-    def __init__(self, names):
-        self.active, self.current, self.started = list(names), names[0], set()
-        self.cond = threading.Condition()
-
-    def _hand_on(self, name):
-        self.current = self.active[(self.active.index(name) + 1) % len(self.active)]
-        self.cond.notify_all()
-
-    def take(self, name):
-        with self.cond:
-            if name in self.started:
-                self._hand_on(name)
-            self.started.add(name)
-            self.cond.wait_for(lambda: self.current == name)
-
-    def leave(self, name):
-        with self.cond:
-            if self.current == name and len(self.active) > 1:
-                self._hand_on(name)
-            self.active.remove(name)
-            self.cond.notify_all()
-
-
-def interleaved_run(opts, policies, real_make_envs, real_adam) -> dict:
-    """One training per head, taking turns; policy -> (steps/s, (rollout, env, update) shares)."""
-    turns = Turns(policies)
-    timed = {}  # policy -> its TimedEnvs
-
-    def timed_make_envs(*a, **kw):
-        timed[threading.current_thread().name] = TimedEnvs(real_make_envs(*a, **kw))
-        return timed[threading.current_thread().name]
-
-    class TurnTakingAdam(real_adam):
-        """The trainer sets the annealed rate first thing in each iteration: the turn is taken there."""
-
-        @property
-        def lr(self):
-            return self._lr
-
-        @lr.setter
-        def lr(self, value):
-            if hasattr(self, "_lr"):  # not in __init__
-                turns.take(threading.current_thread().name)
-            self._lr = value
-
-    pc.make_envs, pc.FlatAdam = timed_make_envs, TurnTakingAdam
-    summaries = {}
-    with tempfile.TemporaryDirectory() as logdir:
-
-        def run(policy):
-            try:
-                steps = opts.iterations * pc.Args().num_steps
-                summaries[policy] = pc.train(
-                    pc.Args(env=opts.env, policy=policy, logdir=logdir, total_timesteps=steps)
-                )
-            finally:
-                turns.leave(policy)
-
-        workers = [threading.Thread(target=run, args=(p,), name=p) for p in policies]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
-    out = {}
-    for policy in policies:
-        sec = summaries[policy]["seconds"]
-        busy = sec["rollout"] + sec["update"]
-        shares = (sec["rollout"] / busy, timed[policy].step_seconds / busy, sec["update"] / busy)
-        out[policy] = (summaries[policy]["global_step"] / busy, shares)
-    return out
+def ratio(mine: list, theirs: list) -> str:
+    """The median over repeats of mine / theirs within a repeat, with its range."""
+    ratios = sorted(a[0] / b[0] for a, b in zip(mine, theirs))
+    return f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
 
 
 if __name__ == "__main__":

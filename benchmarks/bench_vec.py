@@ -6,9 +6,11 @@
 Part 1, env-only loops on HalfCheetah-v4 with uniform random actions drawn beforehand (steps/s counts
 env steps, so a vector step of 8 envs is 8): one bare env; gymnasium's SyncVectorEnv of 8 bare envs;
 SyncVectorEnv (same-step autoreset) and the trainer's SameStepVectorEnv, both over the trainer's wrapper
-stack (normalisation, aBAR), at 1 and 8 envs, the figures the default backend was chosen from; envpool
-(sync) of 1, 8 and 32 bare envs, and the trainer's envpool backend (the same wrappers in numpy) at 8 and
-32, where envpool is installed.
+stack (gymnasium's wrappers: normalisation, aBAR), and the trainer's VectorEnv (the same wrappers in numpy
+over all envs at once, over gymnasium's bare envs), at 1, 2 and 8 envs: the figures --env-backend gym
+chooses between the two from (SameStepVectorEnv for one env, VectorEnv for more); envpool (sync) of 1, 8
+and 32 bare envs, and VectorEnv over envpool (--env-backend envpool) at 8 and 32, where envpool is
+installed.
 
 Part 2, the trainer at the issue's config, 8 envs x 256 steps, with CleanRL's settings otherwise (the
 gaussian head, sigma_init 1.0, 32 minibatches, 10 epochs), for each backend, and CleanRL's own script at
@@ -57,12 +59,14 @@ def env_loops(env_steps: int) -> list:
     add("one env (gym.make)", 1, envlib.make_raw_env(ENV))
     bare = [lambda: envlib.make_raw_env(ENV)] * 8
     add("SyncVectorEnv, bare envs", 8, gym.vector.SyncVectorEnv(bare))
-    for n in (1, 8):
+    for n in (1, 2, 8):
         wrapped = [envlib.make_env(ENV, 0.99)] * n
         same_step = gym.vector.AutoresetMode.SAME_STEP
         add("SyncVectorEnv (same-step), trainer's wrappers", n,
             gym.vector.SyncVectorEnv(wrapped, autoreset_mode=same_step, copy=False))  # fmt: skip
-        add("SameStepVectorEnv (--env-backend gym)", n, envlib.make_envs(ENV, n, 0.99))
+        add("SameStepVectorEnv (gymnasium's wrappers)", n, envlib.SameStepVectorEnv(wrapped))
+        add("VectorEnv over GymPool (numpy wrappers)", n,
+            envlib.VectorEnv(envlib.GymPool(ENV, [None] * n), n, 0.99))  # fmt: skip
     try:
         envpool = envlib.import_envpool()
     except pc.ConfigError as e:
@@ -72,7 +76,7 @@ def env_loops(env_steps: int) -> list:
         pool = envpool.make(ENV, env_type="gymnasium", num_envs=n, seed=0)
         add("envpool (sync), bare envs", n, pool)
     for n in (8, 32):
-        add("EnvPoolVectorEnv (--env-backend envpool)", n, envlib.make_envs(ENV, n, 0.99, "envpool"))
+        add("VectorEnv over envpool (--env-backend envpool)", n, envlib.make_envs(ENV, n, 0.99, "envpool"))
     return rows
 
 

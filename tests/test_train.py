@@ -414,16 +414,18 @@ class FakeEnvPool:
         return FakePool(env_id, num_envs, seed)
 
 
+@pytest.mark.parametrize("backend", ["gym", "envpool"])
 @pytest.mark.parametrize("env_id", ["Hopper-v4", "TestSpy-v0"])
-def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, env_id):
-    """EnvPoolVectorEnv (over the fake envpool, so on the same gymnasium envs) gives what SameStepVectorEnv
-    with make_env's wrappers gives, step for step: same-step resets at different steps in different envs
-    (Hopper's episodes end when it falls), actions rescaled (TestSpy's bounds are [0, 4]), episode
-    statistics, and normalisation statistics kept per env (CleanRL's: each env has its own wrappers).
-    Close, not equal: gymnasium keeps float32 observations' statistics in float32, this class in float64."""
+def test_vector_env_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, env_id, backend):
+    """VectorEnv (over GymPool, or over the fake envpool, so on the same gymnasium envs) gives what
+    SameStepVectorEnv with make_env's wrappers (gymnasium's) gives, step for step: same-step resets at
+    different steps in different envs (Hopper's episodes end when it falls), actions rescaled (TestSpy's
+    bounds are [0, 4]), episode statistics, and normalisation statistics kept per env (CleanRL's: each env
+    has its own wrappers)."""
     monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
     n = 3
-    ref, pool = envlib.make_envs(env_id, n, 0.99), envlib.make_envs(env_id, n, 0.99, "envpool")
+    ref = envlib.SameStepVectorEnv([envlib.make_env(env_id, 0.99)] * n)
+    pool = envlib.make_envs(env_id, n, 0.99, backend)
     assert pool.single_observation_space == ref.single_observation_space
     assert pool.single_action_space == ref.single_action_space
     np.testing.assert_allclose(pool.reset(seed=5), ref.reset(seed=5), rtol=1e-5, atol=1e-5)
@@ -440,7 +442,8 @@ def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatc
         assert [(i, ep["r"], ep["l"], ep["abar"]) for i, ep in got[4]] == episode
         episodes[[i for i, _ in got[4]]] += 1
         if env_id == "TestSpy-v0":  # the raw actions the envs got
-            np.testing.assert_allclose([e.unwrapped.last_action for e in pool.pool.envs],
+            raw = pool.pool.envs if backend == "gym" else pool.pool.pools[0][0].envs
+            np.testing.assert_allclose([e.unwrapped.last_action for e in raw],
                                        [e.unwrapped.last_action for e in ref.envs], rtol=1e-6)  # fmt: skip
     assert episodes.min() >= 2
     for i in range(n):
@@ -453,6 +456,10 @@ def test_envpool_backend_is_the_wrapper_stack_with_per_env_statistics(monkeypatc
         returns = envlib.find_wrapper(ref.envs[i], gym.wrappers.NormalizeReward).return_rms
         assert pool.ret_count[i] == returns.count
         np.testing.assert_allclose(pool.ret_var[i], returns.var, rtol=1e-5)
+        if backend == "gym" and env_id == "TestSpy-v0":  # float32 observations: gymnasium's arithmetic
+            # in their dtype, the same numbers (for float64 ones gymnasium's first update is in float32)
+            np.testing.assert_array_equal(got.mean, want.mean)
+            np.testing.assert_array_equal(got.var, want.var)
     if env_id == "Hopper-v4":
         assert len(set(episodes)) > 1  # the envs' episodes ended at different steps
         assert not np.allclose(pool.obs_rms(0).mean, pool.obs_rms(1).mean)  # not one shared set
