@@ -3,8 +3,10 @@
 CleanRL's make_env, with RescaleAction to [-1, 1] in place of ClipAction, and vector envs that reset an
 env in the same step that ends its episode (gymnasium 1.x resets on the next step by default, which
 would store one junk transition per episode). `--env-backend gym` steps gymnasium envs one after
-another; `--env-backend envpool` steps MuJoCo tasks in envpool's C++ threads. Either way every env has
-its own normalisation statistics, as in CleanRL.
+another; `--env-backend envpool` steps MuJoCo tasks in envpool's C++ threads. For one env the wrappers
+are gymnasium's (SameStepVectorEnv); for more, a packed run's seeds' envs among them, the same wrappers
+run in numpy over all envs at once (VectorEnv, over a pool of raw tasks: GymPool or EnvPools). Either way
+every env has its own normalisation statistics, as in CleanRL.
 """
 
 import ctypes.util
@@ -75,15 +77,14 @@ def one_sample_update(mean, var, count, x):
     """
     delta = x - mean
     tot_count = count + 1
-    mean = mean + delta / _weak(tot_count, delta)
-    m2 = var * _weak(count, var) + np.square(delta) * _weak(count, delta) / _weak(tot_count, delta)
-    return mean, m2 / _weak(tot_count, m2), tot_count
-
-
-def _weak(count, like):
-    """count in like's dtype: gymnasium's count is a Python float, which numpy casts to the other operand's
-    dtype (float32 for float32 observations); a per-env count array is float64, cast here to the same effect."""
-    return count if isinstance(count, float) or count.dtype == like.dtype else count.astype(like.dtype)
+    c, t = count, tot_count
+    if isinstance(count, np.ndarray):
+        # Per-env counts are a float64 array. gymnasium's count is a Python float, which numpy casts to
+        # the statistics' dtype (float32 for float32 observations): the same cast here.
+        c, t = count.astype(mean.dtype, copy=False), tot_count.astype(mean.dtype, copy=False)
+    mean = mean + delta / t
+    var = (var * c + np.square(delta) * c / t) / t
+    return mean, var, tot_count
 
 
 def _clip10(x: np.ndarray) -> np.ndarray:
@@ -240,9 +241,9 @@ class SameStepVectorEnv(StepTimer):
     stores one junk transition per episode. Here every step is a real transition: the step that ends an
     episode returns the next episode's first observation and the finished episode's statistics. Not
     SyncVectorEnv itself, because its per-step info merging makes the wrapped env's step 25% slower at
-    one env (~35 us a step here) and 12% at 8 envs (benchmarks/bench_vec.py). For one env, gymnasium's
-    wrappers (~25 us a step) cost less than VectorEnv's numpy over all envs, ~13 us a step more; from two
-    envs on VectorEnv costs less per env (benchmarks/bench_vec.py).
+    one env (~35 us a step here) and 12% at 8 envs (benchmarks/bench_vec.py). For one env gymnasium's
+    wrappers cost less than VectorEnv's numpy over all envs (by ~14 us a step); from two envs on,
+    VectorEnv costs less per env (1.5x the steps/s at 8; benchmarks/bench_vec.py).
     """
 
     def __init__(self, env_fns):
@@ -358,7 +359,7 @@ class GymPool:
 class EnvPools:
     """envpool's pools seen as one pool of all the envs: a pool per run of consecutive env seeds, because
     envpool seeds env i of a pool with its seed + i (a packed run of one env a seed is one pool). A
-    stopped env is stepped with zero actions (a pool steps all its envs)."""
+    stopped env is stepped on (a pool steps all its envs), with VectorEnv's action for it."""
 
     def __init__(self, envpool, env_id: str, num_envs: int):
         self.envpool, self.env_id, self.num_envs = envpool, env_id, num_envs
@@ -386,8 +387,6 @@ class EnvPools:
         return obs
 
     def step(self, actions: np.ndarray):
-        if self.stopped.any():
-            actions = np.where(self.stopped[:, None], 0, actions).astype(actions.dtype)
         results = [pool.step(actions[lo:hi])[:4] for pool, lo, hi in self.pools]
         obs, rewards, terminations, truncations = (np.concatenate(part) for part in zip(*results))
         return obs.reshape(self.num_envs, -1), rewards.astype(np.float64), terminations, truncations
@@ -468,6 +467,8 @@ class VectorEnv(StepTimer):
         already the next episode's first (the final observation is dropped: CleanRL does not bootstrap
         truncated episodes either)."""
         start = time.perf_counter()
+        if self.pool.stopped.any():  # a stopped env's action, if its pool steps it: its space's middle
+            actions = np.where(self.pool.stopped[:, None], np.float32(0), actions)
         obs, reward, terminations, truncations = self.pool.step(self._to_env(actions))
         # RecordEpisodeStatistics (the raw reward) and RecordBoundaryRate (the [-1, 1] action).
         self.episode_return += reward

@@ -25,8 +25,9 @@ More seeds per process: `--num-seeds S` trains seeds --seed .. --seed + S - 1 of
 once, each the run a single run of that seed is, with one run directory each (`--exp-name` then needs
 `{seed}`). At PPO's sizes an op costs the same for S networks as for one, so the seeds' actors and
 critics are batched matmuls over their stacked parameters (FlatAdam's (S, P) buffer, PackedMLP) and the
-head sees (S, B, ...) outputs; everything per seed (envs, streams, Adam row, target_kl, divergence)
-stays per seed. S = 1 is the same code.
+head sees (S, B, ...) outputs, and all seeds' envs are one vector env stepped once a step (their
+wrappers in numpy over all envs at once); everything per seed (envs and their statistics, streams, Adam
+row, target_kl, divergence) stays per seed. S = 1 is the same code.
 """
 
 import contextlib

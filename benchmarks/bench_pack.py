@@ -8,7 +8,8 @@ a seed and takes the aggregate steps/s: all seeds' steps over the time inside th
 (rollout + update, as summary.json reports them). The runs alternate (heads within an S, S within a
 repeat), so that load from elsewhere on this shared machine falls on all alike; each figure is the median
 over repeats, and the ratios to S = 1 are medians of the ratios within a repeat. In the same run it times
-the env-only floor: the trainer's wrapped vector env stepped with random actions, per backend.
+the env-only floor per S: the vector env a packed run of S seeds steps (make_envs's, S envs) with random
+actions, per backend, in env steps/s.
 """
 
 import argparse
@@ -39,6 +40,16 @@ def packed_sps(env, policy, seeds, backend, iterations) -> float:
     return sum(s["global_step"] for s in summaries) / busy
 
 
+def env_floor(env, seeds, gamma, backend, steps) -> float:
+    """Env steps/s of the vector env a packed run of `seeds` seeds steps (one env each)."""
+    envs = envlib.make_envs(env, seeds, gamma, backend)
+    try:
+        shape = (seeds,) + envs.single_action_space.shape
+        return seeds * env_loop_sps(envs, max(steps // seeds, 200), shape, vector=True)
+    finally:
+        envs.close()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="HalfCheetah-v4")
@@ -56,12 +67,10 @@ def main():
 
     for backend in opts.backends.split(","):
         try:
-            envs = envlib.make_envs(opts.env, 1, gamma, backend)
+            floor = {s: env_floor(opts.env, s, gamma, backend, opts.env_steps) for s in seeds}
         except pc.ConfigError as e:
             print(f"\n{backend}: skipped ({e})")
             continue
-        floor = env_loop_sps(envs, opts.env_steps, (1,) + envs.single_action_space.shape, vector=True)
-        envs.close()
         runs = {(p, s): [] for p in policies for s in seeds}
         for _ in range(opts.repeats):
             for s in seeds:
@@ -72,7 +81,8 @@ def main():
             f"\n{opts.env}, default config, env backend {backend}, {opts.iterations} x 2048 steps a seed, "
             f"{opts.repeats} repeats, alternating; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}"
         )
-        print(f"env-only floor (the trainer's wrapped vector env, random actions): {floor:.0f} steps/s\n")
+        print("env-only floor (the packed run's vector env, random actions), steps/s: "
+              + ", ".join(f"S = {s}: {floor[s]:.0f}" for s in seeds) + "\n")  # fmt: skip
         top = 8 if 8 in seeds else seeds[-1]  # the S the issue's goal is stated at
         print("| head | " + " | ".join(f"S = {s}" for s in seeds)
               + f" | S = {top} vs S = {seeds[0]} | us/step at S = {top} |")  # fmt: skip
@@ -81,7 +91,11 @@ def main():
             cells = [f"{np.median(runs[p, s]):.0f}" for s in seeds]
             ratio = np.median([b / a for a, b in zip(runs[p, seeds[0]], runs[p, top])])
             us = 1e6 / np.median(runs[p, top])
-            print(f"| {p} | " + " | ".join(cells) + f" | {ratio:.2f}x | {us:.0f} (floor {1e6 / floor:.0f}) |")
+            print(
+                f"| {p} | "
+                + " | ".join(cells)
+                + f" | {ratio:.2f}x | {us:.0f} (floor {1e6 / floor[top]:.0f}) |"
+            )
         if len(policies) > 1:
             for s in seeds:
                 ratio = np.median([b / a for a, b in zip(runs[policies[0], s], runs[policies[1], s])])

@@ -106,15 +106,17 @@ def main():
     print("steps/s and shares: the median run; ratios: the median over repeats of the ratio within a")
     print("repeat (with its range)\n")
     base = "gaussian" if "gaussian" in policies else policies[0]
-    print(f"| head | checkout | steps/s | vs {base} | vs this tree | us/step | rollout | of which env step "
+    other = " vs this tree |" if opts.repo else ""  # the before/after column
+    print(f"| head | checkout | steps/s | vs {base} |{other} us/step | rollout | of which env step "
           "| update (incl. GAE) |")  # fmt: skip
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---|---:|---:|" + "---:|" * (5 if opts.repo else 4))
     for r in repos:
         for p in policies:
             sps, (rollout, env, update) = sorted(runs[r, p])[len(runs[r, p]) // 2]
+            versus = f" {ratio(runs[r, p], runs[here, p])} |" if opts.repo else ""
             print(f"| {p} | {'this tree' if r == here else r} | {sps:.0f} | {ratio(runs[r, p], runs[r, base])} "
-                  f"| {ratio(runs[r, p], runs[here, p])} | {1e6 / sps:.0f} | {rollout:.0%} "
-                  f"| {'n/a' if env is None else f'{env:.0%}'} | {update:.0%} |")  # fmt: skip
+                  f"|{versus} {1e6 / sps:.0f} | {rollout:.0%} | {'n/a' if env is None else f'{env:.0%}'} "
+                  f"| {update:.0%} |")  # fmt: skip
 
 
 def ratio(mine: list, theirs: list) -> str:

@@ -14,9 +14,10 @@ installed.
 
 Part 2, the trainer at the issue's config, 8 envs x 256 steps, with CleanRL's settings otherwise (the
 gaussian head, sigma_init 1.0, 32 minibatches, 10 epochs), for each backend, and CleanRL's own script at
-the same config in the same run (--cleanrl PATH, or $CLEANRL_SCRIPT; fetch vwxyzjn/cleanrl for it). That
-script takes only total_timesteps on its command line, so its num_envs and num_steps defaults are set in a
-temporary copy; its algorithm is untouched. Without it, CleanRL is not run and no ratio to it is printed.
+the same config in the same run (--cleanrl PATH, or $CLEANRL_SCRIPT; fetch vwxyzjn/cleanrl for it), its
+config set by its own flags; a temporary copy passes TransformObservation the observation space that
+gymnasium 1.x requires (the script is written for 0.29), and its algorithm is untouched. Without it,
+CleanRL is not run and no ratio to it is printed.
 
 Figures from a loaded machine move together with the load: compare only ratios from the same run.
 """
@@ -81,19 +82,31 @@ def env_loops(env_steps: int) -> list:
 
 
 def cleanrl_sps(script: str, num_envs: int, num_steps: int, total_timesteps: int) -> int:
-    """CleanRL's script at num_envs x num_steps: its last printed SPS (global_step over time since start)."""
+    """CleanRL's script at num_envs x num_steps: its last printed SPS (global_step over time since start).
+
+    The script's tyro flags set the config. It is written for gymnasium 0.29, whose TransformObservation
+    took no observation space: a temporary copy passes the env's (gymnasium 1.x needs it), and nothing else
+    of the script changes."""
     with open(script) as f:
         source = f.read()
-    for field, value in (("num_envs", num_envs), ("num_steps", num_steps)):
-        source, count = re.subn(rf"^(\s+{field}: int = )\d+", rf"\g<1>{value}", source, flags=re.MULTILINE)
-        if count != 1:
-            raise SystemExit(f"cannot find the default of {field} in {script}")
+    source, count = re.subn(r"(TransformObservation\(env, lambda obs: np\.clip\(obs, -10, 10\))\)",
+                            r"\g<1>, env.observation_space)", source)  # fmt: skip
+    if count != 1 and "TransformObservation" in source:
+        raise SystemExit(f"cannot find CleanRL's TransformObservation call in {script}")
     with tempfile.TemporaryDirectory() as tmp:
         copy = os.path.join(tmp, "ppo_continuous_action.py")
         with open(copy, "w") as f:
             f.write(source)
+        flags = [
+            "--total-timesteps",
+            str(total_timesteps),
+            "--num-envs",
+            str(num_envs),
+            "--num-steps",
+            str(num_steps),
+        ]
         out = subprocess.run(
-            [sys.executable, copy, str(total_timesteps)],
+            [sys.executable, copy, *flags],
             capture_output=True, text=True, cwd=tmp, env=dict(os.environ, OMP_NUM_THREADS="1"), check=True,
         )  # fmt: skip
     return [int(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("SPS:")][-1]

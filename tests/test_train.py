@@ -80,6 +80,7 @@ def test_every_head_learns_the_toy_tasks_and_logs_everything(tmp_path, policy):
         assert s["global_step"] == TOY["total_timesteps"] and s["episodes"] == TOY["total_timesteps"] // 32
         for key in SUMMARY_NUMBERS:
             assert isinstance(s[key], (int, float)) and math.isfinite(s[key]), (key, s[key])
+        assert 0 < s["seconds"]["env"] < s["seconds"]["rollout"] and s["seconds"]["update"] > 0, s["seconds"]
         episodes = read_csv(s["path"], "episodes.csv")
         returns = [e["return"] for e in episodes]
         first = np.mean(returns[: len(returns) // 10])
@@ -478,6 +479,33 @@ def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(t
     with pytest.raises(pc.ConfigError, match="envpool has no task 'NoSuchEnv-v0'.*--env-backend gym"):
         pc.train(pc.Args(**{**kw, "env": "NoSuchEnv-v0"}))
     assert not os.listdir(tmp_path)  # nothing was started
+
+
+@pytest.mark.parametrize("backend", ["gym", "envpool"])
+def test_a_packed_runs_envs_are_seeded_per_env_and_a_stopped_env_is_left_alone(monkeypatch, backend):
+    """A packed run's vector env seeds each env as its seed's single run would (a list of seeds; envpool:
+    a pool per run of consecutive seeds), and stop() ends an env's part: not stepped any more (gym) or
+    stepped with the middle of its action space (envpool), its episodes not reported."""
+    monkeypatch.setattr(envlib, "import_envpool", FakeEnvPool)
+    seeds = [5, 6, 9]
+    ref = envlib.SameStepVectorEnv([envlib.make_env("Hopper-v4", 0.99)] * 3)
+    envs = envlib.make_envs("Hopper-v4", 3, 0.99, backend)
+    np.testing.assert_allclose(envs.reset(seeds), ref.reset(seeds), rtol=1e-5, atol=1e-5)
+    if backend == "envpool":  # seeds 5, 6 in one pool, 9 in another
+        assert [(lo, hi, pool.seed) for pool, lo, hi in envs.pool.pools] == [(0, 2, 5), (2, 3, 9)]
+    spy = envlib.make_envs("TestSpy-v0", 2, 0.99, backend)
+    spy.reset(0)
+    raw = spy.pool.envs if backend == "gym" else spy.pool.pools[0][0].envs
+    spy.stop([1])
+    reported = []
+    for _ in range(40):
+        reported += [i for i, _ in spy.step(np.full((2, 2), 0.5, np.float32))[4]]
+        np.testing.assert_allclose(raw[0].unwrapped.last_action, [3.0, 3.0])  # 0.5 on [0, 4]
+        if backend == "gym":
+            assert not hasattr(raw[1].unwrapped, "last_action")  # never stepped
+        else:
+            np.testing.assert_allclose(raw[1].unwrapped.last_action, [2.0, 2.0])  # the middle of [0, 4]
+    assert reported == [0]  # env 0's 32-step episode; env 1's is not reported
 
 
 def test_real_envpool_resets_each_env_in_the_step_that_ends_its_episode():
