@@ -34,10 +34,14 @@ import contextlib
 import copy
 import csv
 import dataclasses
+import functools
+import importlib.metadata
 import json
 import os
+import platform
 import random
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -377,6 +381,34 @@ def write_json_atomic(path: str, data: dict) -> None:
     os.replace(tmp, path)
 
 
+PROVENANCE_PACKAGES = ("torch", "numpy", "scipy", "gymnasium", "mujoco")
+
+
+@functools.cache
+def provenance(backend: str) -> dict:
+    """What produced a run, in its summary: Python, the versions of the packages its numbers depend on
+    (envpool's too for that backend) and this checkout's commit, with whether tracked files had changes;
+    nothing of the machine. plots/table1.py says when a table mixes environments."""
+    names = PROVENANCE_PACKAGES + (("envpool",) if backend == "envpool" else ())
+    packages = {}
+    for name in names:
+        try:
+            packages[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            packages[name] = None
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        git = ["git", "-C", here]
+        commit = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                                check=True).stdout.strip()  # fmt: skip
+        status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                text=True, timeout=10, check=True).stdout  # fmt: skip
+        dirty = bool(status.strip())
+    except (OSError, subprocess.SubprocessError):  # no git, or not a checkout (an installed copy)
+        commit = dirty = None
+    return {"python": platform.python_version(), "packages": packages, "commit": commit, "dirty": dirty}
+
+
 def mean_or_none(values):
     return float(np.mean(values)) if len(values) else None
 
@@ -550,6 +582,7 @@ class RunLog:
         # wall time of the two phases (update includes GAE), and of the rollout's env steps
         self.seconds = {"rollout": 0.0, "env": 0.0, "update": 0.0}
         self.status, self.extra = "interrupted", {}  # extra: evaluation results, the divergence, the error
+        self.provenance = provenance(args.env_backend)  # now, so that close() runs no subprocess
 
     def episode(self, stats: dict) -> None:
         """An episode that ended now: the vector env's statistics {"r": return, "l": length, "abar": aBAR}."""
@@ -589,7 +622,7 @@ class RunLog:
             "episodes": len(self.episodes),
             "sps": int(global_step / max(seconds, 1e-9)),
             "status": self.status, "run_dir": os.path.basename(self.run_dir), "seconds": dict(self.seconds),
-            **self.extra,
+            "provenance": self.provenance, **self.extra,
         }  # fmt: skip
 
     def close(self) -> dict:

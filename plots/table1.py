@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -286,6 +287,36 @@ def csv_rows(block: Block, reps: int) -> list[dict]:
     return out
 
 
+def environment(summary: dict) -> str:
+    """The environment a run was made in (Python and the package versions of its provenance)."""
+    prov = summary.get("provenance")
+    if not prov:
+        return "not recorded"
+    packages = ", ".join(f"{name} {version or 'absent'}" for name, version in prov["packages"].items())
+    return f"Python {prov['python']}, {packages}"
+
+
+def provenance_lines(runs: list[Run]) -> list[str]:
+    """Which environments and commits the runs come from, with their counts: a table is best made in
+    one environment, and these lines say when it was not."""
+    lines = []
+    for what, of in (("environment", environment), ("commit", commit_of)):
+        counts = Counter(of(r.summary) for r in runs).most_common()
+        if len(counts) == 1:
+            lines.append(f"{what.capitalize()}: {counts[0][0]} (all {counts[0][1]} runs).")
+        else:
+            lines.append(f"Runs from {len(counts)} {what}s:")
+            lines += [f"- {name} ({n} runs)" for name, n in counts]
+    return lines + [""]
+
+
+def commit_of(summary: dict) -> str:
+    prov = summary.get("provenance") or {}
+    if not prov.get("commit"):
+        return "not recorded"
+    return prov["commit"][:12] + (" with uncommitted changes" if prov.get("dirty") else "")
+
+
 def write_tables(
     runs: list[Run], incomplete: list[Run], out: Path, methods: list[str], reps: int, seeds=None
 ) -> list[Path]:
@@ -317,6 +348,8 @@ def write_tables(
             rows += csv_rows(b, reps)
     if not any_block:
         md.append("No complete runs of the requested methods were found.\n")
+    else:
+        md += provenance_lines(runs + [r for r in incomplete if r.status == "diverged"])
     paths = [out / "table1.md", out / "table1.tex", out / "table1.csv"]
     paths[0].write_text("\n".join(md))
     paths[1].write_text("\n".join(tex))

@@ -246,6 +246,26 @@ def _table(runs_dir, tmp_path, *args):
     return notes, (out / "table1.md").read_text(), (out / "table1.csv").read_text()
 
 
+def test_table1_says_which_environments_and_commits_its_runs_come_from(run_set, tmp_path):
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    _, md, _ = _table(runs_dir, tmp_path)
+    assert "Environment: not recorded" in md and "Commit: not recorded" in md  # the synthetic runs'
+    prov = {"python": "3.11.7", "packages": {"torch": "2.13.0", "mujoco": "2.3.7"}, "commit": "a" * 40,
+            "dirty": False}  # fmt: skip
+    for i, summary_path in enumerate(sorted(runs_dir.glob("*/summary.json"))):
+        s = json.loads(summary_path.read_text())
+        newer = {**prov, "packages": {**prov["packages"], "mujoco": "3.3.0"}, "dirty": True}
+        s["provenance"] = newer if i % 4 == 0 else prov  # a quarter of the runs from another environment
+        summary_path.write_text(json.dumps(s))
+    _, md, _ = _table(runs_dir, tmp_path)
+    assert "Runs from 2 environments:" in md and "Runs from 2 commits:" in md
+    lines = [line for line in md.splitlines() if line.startswith("- Python 3.11.7")]
+    assert [line.split("mujoco ")[1].split(" ")[0] for line in lines] == ["2.3.7", "3.3.0"]  # most first
+    counts = [int(line.split("(")[-1].split()[0]) for line in lines]
+    assert sum(counts) <= len(list(runs_dir.glob("*/summary.json"))) and counts[0] > counts[1] > 0
+    assert f"- {'a' * 12} with uncommitted changes (" in md
+
+
 def test_a_second_copy_of_a_run_is_counted_once_and_named(run_set, tmp_path):
     runs_dir = shutil.copytree(run_set, tmp_path / "runs")
     original = runs_dir / "Hopper-v4__capg__s1"

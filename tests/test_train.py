@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -597,6 +598,22 @@ def test_the_divergence_check_names_the_first_non_finite_quantity():
     assert pc.first_non_finite({"a": ok, "b": torch.zeros(2), "c": 1.0}) is None
     assert pc.first_non_finite({"a": ok, "b": torch.tensor([0.0, math.inf]), "c": math.nan}) == "b"
     assert pc.first_non_finite({"a": np.array([math.nan]), "b": torch.zeros(1)}) == "a"
+
+
+def test_the_summary_records_what_produced_the_run(tmp_path):
+    s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", **{**TOY, "total_timesteps": 256})
+    prov = s["provenance"]
+    assert prov["python"] == platform.python_version()
+    assert prov["packages"]["torch"] == torch.__version__ and prov["packages"]["numpy"] == np.__version__
+    assert prov["packages"]["gymnasium"] == gym.__version__ and "envpool" not in prov["packages"]
+    here = os.path.dirname(os.path.abspath(pc.__file__))
+    head = subprocess.run(
+        ["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, check=False
+    )
+    if head.returncode == 0:  # a checkout (CI's clean clone is one)
+        assert prov["commit"] == head.stdout.strip() and isinstance(prov["dirty"], bool)
+    else:
+        assert prov["commit"] is None
 
 
 def test_summary_json_is_strict_json(tmp_path):
