@@ -468,6 +468,22 @@ def test_vector_env_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, en
     assert ref.obs_rms(0) is not ref.obs_rms(1)
 
 
+def test_vector_env_flattens_dm_control_observations_as_the_wrapper_stack_does():
+    pytest.importorskip("shimmy")
+    pytest.importorskip("dm_control")
+    env_id = "dm_control/cartpole-balance-v0"  # a dict of observations, flattened to 5 numbers
+    ref = envlib.SameStepVectorEnv([envlib.make_env(env_id, 0.99)] * 2)
+    envs = envlib.make_envs(env_id, 2, 0.99)
+    assert envs.single_observation_space == ref.single_observation_space
+    np.testing.assert_allclose(envs.reset([3, 7]), ref.reset([3, 7]), rtol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        actions = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        want, got = ref.step(actions), envs.step(actions)
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-5, atol=1e-6)
+
+
 def test_envpool_backend_errors_clearly_when_envpool_is_absent_or_incompatible(tmp_path, monkeypatch):
     kw = {"logdir": str(tmp_path), "env": "HalfCheetah-v4", "env_backend": "envpool", "num_envs": 8}
     monkeypatch.setitem(sys.modules, "envpool", None)  # `import envpool` now raises ImportError
