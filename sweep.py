@@ -386,6 +386,7 @@ class LocalBackend:
         self.trainer, self.logdir = trainer, logdir
         self.stopping = threading.Event()
         self._procs: dict[int, subprocess.Popen] = {}
+        self._deadline = None  # the grace time's end, from the first interrupt()
         self._lock = threading.Lock()
 
     def run(self, pack: Pack) -> list[Result]:
@@ -476,9 +477,11 @@ class LocalBackend:
         with self._lock:
             self.stopping.set()
             procs = list(self._procs.values())
+            # from the first call: an interrupt repeated (a Ray task's) does not restart the grace time
+            self._deadline = self._deadline or time.time() + GRACE_SECONDS
         for p in procs:
             _signal_group(p, signal.SIGINT)
-        deadline = time.time() + GRACE_SECONDS
+        deadline = self._deadline
         for p in procs:
             try:
                 p.wait(timeout=max(0.0, deadline - time.time()))
@@ -524,11 +527,16 @@ def run_on_node(trainer: list[str], logdir: Path, pack: Pack) -> list[Result]:
 
     pool = cf.ThreadPoolExecutor(max_workers=1)
     future = pool.submit(run)
-    try:
-        while cf.wait([future], timeout=0.5).not_done:
-            pass
-    except KeyboardInterrupt:
-        backend.interrupt()
+    interrupted = False
+    while not future.done():
+        # A cancel can come again (RayBackend.interrupt repeats it until the task returns), and may
+        # land inside interrupt() itself: the trainers are then stopped again, until none runs.
+        try:
+            if interrupted:
+                backend.interrupt()
+            cf.wait([future], timeout=0.5)
+        except KeyboardInterrupt:
+            interrupted = True
     pool.shutdown(wait=True)
     return future.result()
 
@@ -585,12 +593,26 @@ class RayBackend:
 
     def interrupt(self) -> None:
         """Cancel every task: a queued one never starts, a running one stops its trainer
-        (SIGINT, then SIGKILL after the grace time) and returns its result."""
+        (SIGINT, then SIGKILL after the grace time) and returns its result. The cancel is sent
+        again every second while a task has not returned: Ray delivers it as a KeyboardInterrupt
+        between the task's bytecodes, and one that arrives before the task waits would be lost
+        (a sweep's Ctrl-C then waited for its trainers to end by themselves)."""
         with self._lock:
             self.stopping.set()
             refs = list(self._refs)
         for ref in refs:
             self.ray.cancel(ref)
+        threading.Thread(target=self._cancel_again, daemon=True).start()
+
+    def _cancel_again(self) -> None:
+        while True:
+            time.sleep(1.0)
+            with self._lock:
+                refs = list(self._refs)
+            if not refs:
+                return
+            for ref in refs:
+                self.ray.cancel(ref)
 
     def kill(self) -> None:
         """Force-cancel every task: Ray kills its worker, and the worker's trainers, which die with
