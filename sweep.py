@@ -518,6 +518,11 @@ def run_on_node(trainer: list[str], logdir: Path, pack: Pack) -> list[Result]:
     thread while this one polls; the interrupt then stops the trainer as a local sweep does.
     """
     backend = LocalBackend(trainer, logdir)
+    if threading.current_thread() is threading.main_thread():
+        # Ray's cancel interrupts the worker with SIGINT. A sweep started as a background job inherits
+        # SIGINT ignored, and so do the workers of the Ray instance it starts: without Python's handler
+        # back, the cancel never arrived and a Ctrl-C waited for the trainers to end by themselves.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def run():
         # Ray's workers block SIGINT, and a child inherits the signal mask of the thread that
