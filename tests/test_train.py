@@ -620,7 +620,9 @@ def test_the_summary_records_what_produced_the_run(tmp_path):
     s = run(tmp_path, env="ToyTarget-v0", policy="gaussian", **{**TOY, "total_timesteps": 256})
     prov = s["provenance"]
     assert prov["python"] == platform.python_version()
-    assert prov["packages"]["torch"] == torch.__version__ and prov["packages"]["numpy"] == np.__version__
+    # the wheel's metadata may leave out the local build tag (2.14.1 for torch 2.14.1+cu130)
+    assert prov["packages"]["torch"].split("+")[0] == torch.__version__.split("+")[0]
+    assert prov["packages"]["numpy"] == np.__version__
     assert prov["packages"]["gymnasium"] == gym.__version__ and "envpool" not in prov["packages"]
     here = os.path.dirname(os.path.abspath(pc.__file__))
     head = subprocess.run(
