@@ -220,6 +220,12 @@ def make_env(env_id: str, gamma: float, video_dir: str | None = None, name_prefi
     return thunk
 
 
+def env_seeds(seed, num_envs: int) -> list:
+    """Each env's seed: seed + i for env i (as SyncVectorEnv and envpool seed them), or seed itself if it
+    is a list of one seed per env (a packed run's, each as its seed's single run seeds it)."""
+    return [seed + i for i in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
+
+
 class StepTimer:
     """The wall time a vector env spends in step(), for the trainer's summary (seconds.env)."""
 
@@ -255,7 +261,7 @@ class SameStepVectorEnv(StepTimer):
 
     def reset(self, seed) -> np.ndarray:
         """Env i is seeded with seed + i (as SyncVectorEnv does), or with seed[i] for a list."""
-        seeds = [seed + i for i in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed)
+        seeds = env_seeds(seed, self.num_envs)
         for i, env in enumerate(self.envs):
             self._obs[i] = env.reset(seed=int(seeds[i]))[0]
         return self._obs
@@ -456,7 +462,7 @@ class VectorEnv(StepTimer):
 
     def reset(self, seed) -> np.ndarray:
         """Env i is seeded with seed + i (as SyncVectorEnv and envpool do), or with seed[i] for a list."""
-        seeds = [seed + i for i in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed)
+        seeds = env_seeds(seed, self.num_envs)
         obs = self.pool.reset_all(seeds)
         self._reset_episodes(slice(None))
         return self._normalize_obs(obs)
