@@ -77,13 +77,16 @@ def one_sample_update(mean, var, count, x):
     """
     delta = x - mean
     tot_count = count + 1
-    c, t = count, tot_count
+    c_var, c, t = count, count, tot_count
     if isinstance(count, np.ndarray):
-        # Per-env counts are a float64 array. gymnasium's count is a Python float, which numpy casts to
-        # the statistics' dtype (float32 for float32 observations): the same cast here.
-        c, t = count.astype(mean.dtype, copy=False), tot_count.astype(mean.dtype, copy=False)
+        # Per-env counts are a float64 array. gymnasium's count is a Python float, which numpy casts to the
+        # dtype of the array it meets: the statistics' for var * count, the sample's for the rest. They
+        # differ in gymnasium's first update of float64 observations, whose statistics start in float32
+        # (NormalizeObservation makes them in its float32 observation space's dtype).
+        c_var = count.astype(var.dtype, copy=False)
+        c, t = count.astype(delta.dtype, copy=False), tot_count.astype(delta.dtype, copy=False)
     mean = mean + delta / t
-    var = (var * c + np.square(delta) * c / t) / t
+    var = (var * c_var + np.square(delta) * c / t) / t
     return mean, var, tot_count
 
 
@@ -430,11 +433,10 @@ class VectorEnv(StepTimer):
         obs_shape = (pool.obs_dim,)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, obs_shape, np.float32)
         self.single_action_space = gym.spaces.Box(np.float32(-1), np.float32(1), space.shape, np.float32)
-        # RunningMeanStd's initial statistics (count 1e-4), one row per env; gymnasium's are float32 and
-        # take the observations' dtype from the first update (float64 for MuJoCo's).
-        stats = np.result_type(pool.obs_dtype, np.float32)
-        self.obs_mean = np.zeros((num_envs,) + obs_shape, stats)
-        self.obs_var = np.ones((num_envs,) + obs_shape, stats)
+        # RunningMeanStd's initial statistics (count 1e-4), one row per env, float32 as gymnasium's: they
+        # take the observations' dtype from the first update (float64 for MuJoCo's), as gymnasium's do.
+        self.obs_mean = np.zeros((num_envs,) + obs_shape, np.float32)
+        self.obs_var = np.ones((num_envs,) + obs_shape, np.float32)
         self.obs_count = np.full((num_envs, 1), 1e-4)
         self.ret_mean, self.ret_var = np.zeros(num_envs), np.ones(num_envs)
         self.ret_count = np.full(num_envs, 1e-4)

@@ -93,13 +93,23 @@ def load_settings(run_dir: str):
     return pc.Args(**{key: value for key, value in settings.items() if key in names})
 
 
+def make_agent(args, obs_dim: int, act_dim: int, state: dict):
+    """An Agent of the run's settings holding `state` (a state_dict) in parameters of its own: the layout
+    of the weights both evaluations use, so that the trainer's --eval-episodes and this script give the
+    same figures to the bit (the trainer's live parameters are views into its optimizer's flat buffer,
+    where the BLAS may round otherwise)."""
+    head = make_head(args.policy, act_dim, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
+    agent = pc.Agent(obs_dim, head)
+    agent.load_state_dict(state)
+    return agent
+
+
 def load_agent(run_dir: str, args, env: gym.Env):
     """The agent of the run, its head made from the run's settings, with the saved state_dict."""
-    head = make_head(args.policy, int(np.prod(env.action_space.shape)), sigma_init=args.sigma_init,
-                     k=args.k, d_min=args.d_min)  # fmt: skip
-    agent = pc.Agent(int(np.prod(env.observation_space.shape)), head)
-    agent.load_state_dict(torch.load(os.path.join(run_dir, MODEL_FILE), weights_only=True))
-    return agent
+    state = torch.load(os.path.join(run_dir, MODEL_FILE), weights_only=True)
+    return make_agent(
+        args, int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)), state
+    )
 
 
 def load_obs_rms(run_dir: str) -> gym.wrappers.utils.RunningMeanStd:

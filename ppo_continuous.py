@@ -40,6 +40,7 @@ import json
 import os
 import platform
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -187,6 +188,15 @@ def check_args(args: Args) -> None:
     for name in ["ent_coef", "vf_coef"]:
         if not 0 <= getattr(args, name) < np.inf:
             raise ConfigError(f"{flag(name)} must be a finite number >= 0 (got {getattr(args, name)})")
+    need, available = memory_estimate(args), available_memory()
+    if available is not None and need > available:
+        per_seed = need / args.num_seeds
+        raise ConfigError(
+            f"--num-seeds {args.num_seeds} needs about {need / 2**30:,.1f} GiB of memory (about "
+            f"{per_seed / 2**20:.0f} MiB a seed: {args.num_envs} env(s) and rollout buffers of {args.num_steps} "
+            f"steps each), and this machine has {available / 2**30:.1f} GiB available: use --num-seeds "
+            f"{max(1, int(available // per_seed))} or fewer"
+        )
     if args.num_seeds > 1 and args.exp_name and "{seed}" not in args.exp_name:
         raise ConfigError(
             f"--num-seeds {args.num_seeds} writes one run directory a seed: put {{seed}} in --exp-name "
@@ -197,6 +207,32 @@ def check_args(args: Args) -> None:
     name = args.exp_name.replace("{seed}", str(args.seed))
     if name and (os.path.basename(name) != name or name in (".", "..")):
         raise ConfigError(f"--exp-name must be one directory name inside --logdir, no '/' (got {name!r})")
+
+
+# A seed's memory, as measured here (max RSS, HalfCheetah-v4: ~11 MiB a seed more per seed packed): a MuJoCo
+# env with its wrappers, and per rollout step the buffers, the batched pass's activations and the epoch's
+# gathered copies (a few KiB for observations of up to a few hundred numbers).
+ENV_BYTES, STEP_BYTES = 8 * 2**20, 2 * 2**10
+
+
+def memory_estimate(args: Args) -> int:
+    """Bytes that --num-seeds S allocates, about: what --num-seeds checks before making anything."""
+    return args.num_seeds * args.num_envs * (ENV_BYTES + args.num_steps * STEP_BYTES)
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), else the physical memory, else None (not checked)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -315,19 +351,55 @@ class FlatAdam:
         param.addcdiv_(exp_avg, denom, value=-self.lr / bias_correction1)
 
 
+@functools.cache
+def batch_one_rounds_otherwise(n_in: int, n_out: int, rows: int, grads: tuple[bool, bool]) -> bool:
+    """Whether torch's batched product (S, rows, n_in) x (S, n_in, n_out) (and, where grads says so, its
+    backward products for the input and for the weight and bias) gives the first of two batch entries
+    other numbers at S = 1 than at S = 2, on this machine. At S = 1 torch takes addmm's path, where MKL
+    computes some shapes (a one-column product: the critic's output layer) with other kernels than the
+    batched product of two or more seeds, and rounds otherwise. Which shapes is the BLAS's choice, per CPU,
+    so it is probed: once per shape, on random numbers."""
+    gen = torch.Generator().manual_seed(0)
+    x, w, b, g = (torch.randn((2, *shape), generator=gen)
+                  for shape in [(rows, n_in), (n_out, n_in), (1, n_out), (rows, n_out)])  # fmt: skip
+    outputs = []
+    for S in (1, 2):
+        with torch.enable_grad():
+            x_, w_, b_ = (
+                t[:S].clone().requires_grad_(need) for t, need in zip((x, w, b), (*grads, grads[1]))
+            )
+            y = torch.baddbmm(b_, x_, w_.transpose(1, 2))
+            if any(grads):
+                y.backward(g[:S])
+        outputs.append([t[0] for t in (y, x_.grad, w_.grad, b_.grad) if t is not None])
+    return not all(torch.equal(one, two) for one, two in zip(*outputs))
+
+
 class PackedMLP:
     """S MLPs of one layout as one: the weights are FlatAdam.stacked's (S, out, in) views of the S modules'
-    parameters, the forward batched matmuls over x of shape (S, N, in) (torch.baddbmm; numpy's matmul)."""
+    parameters, the forward batched matmuls over x of shape (S, N, in) (torch.baddbmm; numpy's matmul).
+
+    A lone seed (S = 1) gets the numbers it would get in a pack: a layer whose batch-one product rounds
+    otherwise (batch_one_rounds_otherwise) goes through the batched kernel as the first of two, beside
+    zeros, so a seed's figures do not depend on how it was packed (tests/test_pack.py)."""
 
     def __init__(self, stacked: dict, prefix: str):
         self.layers = [(stacked[f"{prefix}.{name}.weight"], stacked[f"{prefix}.{name}.bias"])
                        for name in ("l1", "l2", "l3")]  # fmt: skip
 
+    @staticmethod
+    def linear(x, w, b):
+        grads = (torch.is_grad_enabled() and x.requires_grad, torch.is_grad_enabled() and w.requires_grad)
+        if x.shape[0] == 1 and batch_one_rounds_otherwise(w.shape[2], w.shape[1], x.shape[1], grads):
+            x, w, b = (torch.cat([t, t.new_zeros(t.shape)]) for t in (x, w, b))
+            return torch.baddbmm(b, x, w.transpose(1, 2))[:1]
+        return torch.baddbmm(b, x, w.transpose(1, 2))
+
     def __call__(self, x):
         (w1, b1), (w2, b2), (w3, b3) = self.layers
-        x = torch.tanh(torch.baddbmm(b1, x, w1.transpose(1, 2)))
-        x = torch.tanh(torch.baddbmm(b2, x, w2.transpose(1, 2)))
-        return torch.baddbmm(b3, x, w3.transpose(1, 2))
+        x = torch.tanh(self.linear(x, w1, b1))
+        x = torch.tanh(self.linear(x, w2, b2))
+        return self.linear(x, w3, b3)
 
     def numpy_forward(self):
         """MLP.numpy_forward for the S networks at once (views of the live weights)."""
@@ -406,7 +478,34 @@ def provenance(backend: str) -> dict:
         dirty = bool(status.strip())
     except (OSError, subprocess.SubprocessError):  # no git, or not a checkout (an installed copy)
         commit = dirty = None
-    return {"python": platform.python_version(), "packages": packages, "commit": commit, "dirty": dirty}
+    return {"python": platform.python_version(), "packages": packages, "commit": commit, "dirty": dirty,
+            "cpu": cpu_model(), "blas": blas_libraries()}  # fmt: skip
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name: a run reproduces to the bit only on the same CPU (the BLAS and MuJoCo pick their
+    kernels by it), so the sweep does not count it as a difference; Table 1 lists it."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def blas_libraries() -> dict:
+    """The BLAS that torch and numpy were built with, as they report it (e.g. torch: MKL 2024.2)."""
+    config = torch.__config__.show()
+    mkl = re.search(r"Math Kernel Library Version ([\w.]+)", config)
+    torch_blas = f"MKL {mkl.group(1)}" if mkl else ("OpenBLAS" if "OpenBLAS" in config else None)
+    try:
+        blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+        numpy_blas = f"{blas.get('name')} {blas.get('version')}"
+    except (KeyError, TypeError, ValueError):
+        numpy_blas = None
+    return {"torch": torch_blas, "numpy": numpy_blas}
 
 
 def mean_or_none(values):
@@ -559,8 +658,9 @@ class RunLog:
     TensorBoard events, episodes.csv and updates.csv (flushed every update), W&B (--track) and, at close(),
     summary.json, written on success, signals and errors alike."""
 
-    def __init__(self, args: Args, run_dir: str, wandb, hparams: dict):
+    def __init__(self, args: Args, run_dir: str, wandb, hparams: dict, first_seed: int | None = None):
         self.args, self.run_dir, self.wandb = args, run_dir, wandb
+        self.first_seed = args.seed if first_seed is None else first_seed  # of the pack it trained in
         self.lock = make_run_dir(run_dir)
         write_json_atomic(os.path.join(run_dir, "args.json"), vars(args))  # the settings evaluate.py reads
         if wandb is not None:
@@ -620,7 +720,9 @@ class RunLog:
             "final_abar": mean_or_none([e["aBAR"] for e in late_episodes]),
             "final_action_std": mean_or_none([u["action_std"] for u in late_updates]),
             "episodes": len(self.episodes),
+            # the seed's steps over its process's time: a pack's seeds share the process, so its SPS is the sum
             "sps": int(global_step / max(seconds, 1e-9)),
+            "num_seeds": args.num_seeds, "first_seed": self.first_seed,
             "status": self.status, "run_dir": os.path.basename(self.run_dir), "seconds": dict(self.seconds),
             "provenance": self.provenance, **self.extra,
         }  # fmt: skip
@@ -693,7 +795,7 @@ def make_seeds(runs: list[Args], run_dirs: list[str], wandb):
             agents.append(Agent(obs_dim, head))
         optimizer = FlatAdam(agents, lr=runs[0].learning_rate, eps=1e-5)
         for a, run_dir in zip(runs, run_dirs):
-            logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}))
+            logs.append(RunLog(a, run_dir, wandb, {**vars(a), **hparams}, first_seed=runs[0].seed))
     except BaseException:
         for closable in [envs, *logs]:
             closable.close()
@@ -894,8 +996,14 @@ def train(args: Args) -> dict | list[dict]:
                 break
             print_progress(args, [logs[i] for i in live], num_iterations * batch_size)
 
-        for i in live:
-            finish_seed(runs[i], logs[i], agents[i], envs.obs_rms(i * E))
+        # Each seed's end on its own: one that finished is complete whatever a later one's end does.
+        for i in list(live):
+            try:
+                finish_seed(runs[i], logs[i], agents[i], envs.obs_rms(i * E))
+            except Exception as e:  # noqa: BLE001 (raised below, once every seed has ended)
+                logs[i].status, logs[i].extra["error"] = "failed", f"{type(e).__name__}: {e}"
+                errors.append(e)
+            live.remove(i)
     if errors:
         raise errors[0]
     results = [log.result for log in logs]
@@ -989,22 +1097,25 @@ def finish_seed(args: Args, log: RunLog, agent: Agent, obs_rms) -> None:
     """A seed's end of training: its model (--save-model), its evaluation (--eval-episodes), status;
     obs_rms: its env 0's observation statistics (per env, as CleanRL's), which --eval-episodes uses."""
     log.train_seconds = time.time() - log.start_time
+    # clones: the parameters are views of the packed buffer, which torch.save would write whole
+    state = {k: v.clone() for k, v in agent.state_dict().items()}
     if args.save_model:
         model_path = os.path.join(log.run_dir, "agent.cleanrl_model")
-        # clones: the parameters are views of the packed buffer, which torch.save would write whole
-        torch.save({k: v.clone() for k, v in agent.state_dict().items()}, model_path)
+        torch.save(state, model_path)
         np.savez(
             os.path.join(log.run_dir, "obs_rms.npz"), mean=obs_rms.mean, var=obs_rms.var, count=obs_rms.count
         )
         print(f"model saved to {model_path}")
     if args.eval_episodes > 0:
-        # evaluate.py's function, which `evaluate.py RUN_DIR` runs with the same seeds; imported here
-        # because evaluate.py imports this module.
-        from evaluate import EVAL_SEED_OFFSET, run_episodes
+        # evaluate.py's functions, which `evaluate.py RUN_DIR` runs with the same seeds on the same layout
+        # of the weights; imported here because evaluate.py imports this module.
+        from evaluate import EVAL_SEED_OFFSET, make_agent, run_episodes
 
+        env = make_env(args.env, args.gamma)()
+        obs_dim, act_dim = agent.actor.l1.in_features, agent.head.act_dim
         eval_returns, eval_abars = run_episodes(
-            make_env(args.env, args.gamma)(),
-            agent,
+            env,
+            make_agent(args, obs_dim, act_dim, state),
             obs_rms,
             args.eval_episodes,
             args.seed + EVAL_SEED_OFFSET,

@@ -2,6 +2,7 @@
 one run directory per seed; a seed's divergence ends that seed only; the optimizer's rows are independent."""
 
 import contextlib
+import csv
 import io
 import json
 import os
@@ -200,3 +201,125 @@ def test_the_cli_exits_non_zero_unless_every_seed_completes(tmp_path):
     for seed in (1, 2):
         with open(tmp_path / f"bad{seed}" / "summary.json") as f:
             assert json.load(f)["status"] == "diverged"
+
+
+# Hopper-v4: episodes end when it falls, at different steps per seed, so the normalisation statistics,
+# resets and the ends of episodes all take part; a short update (2 epochs of 4 minibatches) keeps it fast.
+HOPPER = {
+    "env": "Hopper-v4",
+    "total_timesteps": 20_480,
+    "num_steps": 512,
+    "num_minibatches": 4,
+    "update_epochs": 2,
+}
+FIGURES = ["global_step", "final_return", "final_abar", "final_action_std", "episodes"]
+
+
+def run_files(run_dir):
+    """A run's episodes.csv as bytes, and its updates.csv as bytes but for the SPS column."""
+    with open(os.path.join(run_dir, "episodes.csv"), "rb") as f:
+        episodes = f.read()
+    with open(os.path.join(run_dir, "updates.csv")) as f:
+        updates = [{k: v for k, v in row.items() if k != "SPS"} for row in csv.DictReader(f)]
+    return episodes, updates
+
+
+def test_a_seeds_numbers_do_not_depend_on_its_pack(tmp_path):
+    """Seed 3 alone, second of a pack of two, third of a pack of five, and as the remainder pack of a sweep
+    (--pack 2 over seeds 1-3 leaves it alone, with the sweep's command line): the same episodes.csv and
+    updates.csv to the byte, and the same summary figures. A lone seed steps gymnasium's wrappers and
+    batch-one products; a pack steps VectorEnv and batched products (PackedMLP, VectorEnv)."""
+    import sweep
+
+    alone = packed(tmp_path / "alone", seed=3, exp_name="s{seed}", **HOPPER)
+    pair = packed(tmp_path / "pair", seed=2, num_seeds=2, exp_name="s{seed}", **HOPPER)[1]
+    five = packed(tmp_path / "five", seed=1, num_seeds=5, exp_name="s{seed}", **HOPPER)[2]
+    spec = sweep.RunSpec("Hopper-v4", "gaussian", 3, 0.5, 2.0, 0.01, HOPPER["total_timesteps"],
+                         ("--num-steps", "512", "--num-minibatches", "4", "--update-epochs", "2"))  # fmt: skip
+    specs = [sweep.replace(spec, seed=s) for s in (1, 2, 3)]
+    remainder = sweep.make_packs(specs, 2)[-1]
+    assert [s.seed for s in remainder.specs] == [3]
+    logdir = tmp_path / "sweep"
+    subprocess.run([sys.executable, os.path.join(ROOT, "ppo_continuous.py"), *remainder.trainer_args(logdir)],
+                   check=True, capture_output=True)  # fmt: skip
+    with open(sweep.run_dir(logdir, spec) / "summary.json") as f:
+        swept = json.load(f)
+    dirs = [
+        tmp_path / "alone" / "s3",
+        tmp_path / "pair" / "s3",
+        tmp_path / "five" / "s3",
+        sweep.run_dir(logdir, spec),
+    ]
+    reference = run_files(dirs[0])
+    assert reference[0].count(b"\n") > 100  # many episodes: Hopper falls
+    for d in dirs[1:]:
+        assert run_files(d) == reference, d
+    for summary in (pair, five, swept):
+        assert {k: summary[k] for k in FIGURES} == {k: alone[k] for k in FIGURES}
+    assert [(s["num_seeds"], s["first_seed"]) for s in (alone, pair, five, swept)] == [
+        (1, 3),
+        (2, 2),
+        (5, 1),
+        (1, 3),
+    ]
+
+
+@pytest.mark.parametrize("policy", list(HEADS))
+def test_every_heads_lone_seed_is_its_packed_seed(tmp_path, policy):
+    """The same for every head, on its first two updates: a head's own ops (log-prob, entropy, their
+    gradients) do not depend on the pack either."""
+    kw = {
+        "policy": policy,
+        "env": "Hopper-v4",
+        "total_timesteps": 1024,
+        "num_steps": 512,
+        "num_minibatches": 4,
+    }
+    packed(tmp_path / "alone", seed=3, exp_name="s{seed}", **kw)
+    packed(tmp_path / "pair", seed=2, num_seeds=2, exp_name="s{seed}", **kw)
+    assert run_files(tmp_path / "pair" / "s3") == run_files(tmp_path / "alone" / "s3")
+
+
+def test_batch_one_probe_finds_the_products_that_round_otherwise():
+    """The probe that PackedMLP's lone-seed path relies on: it says False only for a shape whose batch-one
+    products (forward and backward) equal the first entry of a batch of two on this machine."""
+    for n_in, n_out, rows in [(11, 64, 64), (64, 64, 64), (64, 1, 64), (64, 1, 2560), (17, 6, 2048)]:
+        for grads in [(False, False), (False, True), (True, True)]:
+            differs = pc.batch_one_rounds_otherwise(n_in, n_out, rows, grads)
+            x, w, b = torch.randn(2, rows, n_in), torch.randn(2, n_out, n_in), torch.randn(2, 1, n_out)
+            lone = pc.PackedMLP.linear(x[:1], w[:1], b[:1])
+            if not differs:
+                assert torch.equal(lone[0], torch.baddbmm(b[:1], x[:1], w[:1].transpose(1, 2))[0])
+            assert torch.equal(lone[0], torch.baddbmm(b, x, w.transpose(1, 2))[0])
+
+
+def test_a_seed_that_finished_stays_complete_when_a_later_seeds_end_fails(tmp_path, monkeypatch):
+    finish = pc.finish_seed
+
+    def failing(args, log, agent, obs_rms):
+        if args.seed == 6:
+            raise OSError(28, "No space left on device")
+        finish(args, log, agent, obs_rms)
+
+    monkeypatch.setattr(pc, "finish_seed", failing)
+    with pytest.raises(OSError, match="No space left"):
+        packed(tmp_path, seed=5, num_seeds=3, exp_name="s{seed}", total_timesteps=256, **TOY)
+    statuses = {}
+    for seed in (5, 6, 7):
+        with open(tmp_path / f"s{seed}" / "summary.json") as f:
+            statuses[seed] = json.load(f)
+    assert {s: v["status"] for s, v in statuses.items()} == {5: "complete", 6: "failed", 7: "complete"}
+    assert "No space left on device" in statuses[6]["error"]
+
+
+def test_num_seeds_is_bounded_by_memory(monkeypatch):
+    monkeypatch.setattr(pc, "available_memory", lambda: 2**30)
+    args = pc.Args(num_seeds=10**9, exp_name="s{seed}")
+    with pytest.raises(
+        pc.ConfigError, match=r"--num-seeds 1000000000 needs about .* GiB .* use --num-seeds \d+ or fewer"
+    ):
+        pc.check_args(args)
+    fits = int(2**30 // (pc.memory_estimate(args) / args.num_seeds))
+    pc.check_args(pc.Args(num_seeds=fits, exp_name="s{seed}"))
+    with pytest.raises(pc.ConfigError):
+        pc.check_args(pc.Args(num_seeds=fits + 1, exp_name="s{seed}"))

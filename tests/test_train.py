@@ -430,14 +430,14 @@ def test_vector_env_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, en
     pool = envlib.make_envs(env_id, n, 0.99, backend)
     assert pool.single_observation_space == ref.single_observation_space
     assert pool.single_action_space == ref.single_action_space
-    np.testing.assert_allclose(pool.reset(seed=5), ref.reset(seed=5), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(pool.reset(seed=5), ref.reset(seed=5))
     rng = np.random.default_rng(0)
     episodes = np.zeros(n, int)
     for _ in range(300):
         actions = rng.uniform(-1, 1, (n,) + ref.single_action_space.shape).astype(np.float32)
         want, got = ref.step(actions), pool.step(actions)
-        np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)  # the next episode's if one ended
-        np.testing.assert_allclose(got[1], want[1], rtol=1e-5, atol=1e-6)  # normalised, clipped rewards
+        np.testing.assert_array_equal(got[0], want[0])  # the next episode's if one ended
+        np.testing.assert_array_equal(got[1], want[1])  # normalised, clipped rewards
         np.testing.assert_array_equal(got[2], want[2])
         np.testing.assert_array_equal(got[3], want[3])
         episode = [(i, ep["r"], ep["l"], ep["abar"]) for i, ep in want[4]]
@@ -445,23 +445,21 @@ def test_vector_env_is_the_wrapper_stack_with_per_env_statistics(monkeypatch, en
         episodes[[i for i, _ in got[4]]] += 1
         if env_id == "TestSpy-v0":  # the raw actions the envs got
             raw = pool.pool.envs if backend == "gym" else pool.pool.pools[0][0].envs
-            np.testing.assert_allclose([e.unwrapped.last_action for e in raw],
-                                       [e.unwrapped.last_action for e in ref.envs], rtol=1e-6)  # fmt: skip
+            np.testing.assert_array_equal([e.unwrapped.last_action for e in raw],
+                                          [e.unwrapped.last_action for e in ref.envs])  # fmt: skip
     assert episodes.min() >= 2
     for i in range(n):
         want, got = ref.obs_rms(i), pool.obs_rms(i)
         # Per env: env i's statistics hold its own samples, the first observation, 300 steps and one reset
-        # observation per episode it ended.
+        # observation per episode it ended; gymnasium's arithmetic, so the same numbers to the bit (float64
+        # observations too, whose statistics start in float32 in both).
         assert got.count == want.count == pytest.approx(1e-4 + 1 + 300 + episodes[i])
-        np.testing.assert_allclose(got.mean, want.mean, rtol=1e-5, atol=1e-7)
-        np.testing.assert_allclose(got.var, want.var, rtol=1e-5, atol=1e-7)
+        assert got.mean.dtype == want.mean.dtype
+        np.testing.assert_array_equal(got.mean, want.mean)
+        np.testing.assert_array_equal(got.var, want.var)
         returns = envlib.find_wrapper(ref.envs[i], gym.wrappers.NormalizeReward).return_rms
         assert pool.ret_count[i] == returns.count
-        np.testing.assert_allclose(pool.ret_var[i], returns.var, rtol=1e-5)
-        if backend == "gym" and env_id == "TestSpy-v0":  # float32 observations: gymnasium's arithmetic
-            # in their dtype, the same numbers (for float64 ones gymnasium's first update is in float32)
-            np.testing.assert_array_equal(got.mean, want.mean)
-            np.testing.assert_array_equal(got.var, want.var)
+        assert pool.ret_var[i] == returns.var
     if env_id == "Hopper-v4":
         assert len(set(episodes)) > 1  # the envs' episodes ended at different steps
         assert not np.allclose(pool.obs_rms(0).mean, pool.obs_rms(1).mean)  # not one shared set
