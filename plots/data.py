@@ -49,6 +49,23 @@ def task_key(task: str):
     return (TASK_ORDER.index(task), "") if task in TASK_ORDER else (len(TASK_ORDER), task)
 
 
+def parse_list(text: str, cast=str) -> list:
+    """Comma-separated values; integers also take ranges, `1-5,8` (ValueError for `5-1`)."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if cast is int and "-" in part[1:]:
+            lo, hi = (int(x) for x in part.split("-", 1))
+            if hi < lo:
+                raise ValueError(f"range {part} is empty: write it low-high, e.g. {hi}-{lo}")
+            out.extend(range(lo, hi + 1))
+        else:
+            out.append(cast(part))
+    return out
+
+
 # Columns where NaN is a value, not damage: the trainer logs NaN explained variance for constant returns.
 MAY_BE_NAN = {"losses/explained_variance"}
 

@@ -33,10 +33,10 @@ from plots.data import (
     load_runs,
     mean_se,
     minmax_normalised_means,
+    parse_list,
     sorted_tasks,
     task_ranges,
 )
-from sweep import parse_list
 from variants import LABELS, TABLE1_LABELS
 
 METRICS = {"final_return": "Final return", "final_abar": "Final aBAR"}
@@ -396,6 +396,10 @@ def main(argv=None) -> int:
     bad = [m for m in methods if m not in LABELS]
     if bad:
         p.error(f"unknown method(s) {bad}; choose from {', '.join(LABELS)}")
+    try:
+        seeds = parse_list(args.seeds, int) if args.seeds else None
+    except ValueError as e:
+        p.error(f"--seeds {args.seeds}: {e}")
     runs, incomplete = load_runs(args.run_dirs)
     # Table 1 is the MuJoCo tasks; the high-dimensional ones are Fig. 8's.
     found = {r.task for r in runs + incomplete}
@@ -404,7 +408,6 @@ def main(argv=None) -> int:
     if dropped:
         print(f"note: leaving out tasks {', '.join(dropped)} (choose with --tasks)")
     runs, incomplete = ([r for r in rs if r.task in wanted] for rs in (runs, incomplete))
-    seeds = parse_list(args.seeds, int) if args.seeds else None
     paths = write_tables(runs, incomplete, args.out, methods, args.reps, seeds)
     print(paths[0].read_text())
     print("wrote " + ", ".join(map(str, paths)))

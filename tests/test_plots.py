@@ -330,3 +330,24 @@ def test_malformed_csv_rows_and_non_finite_or_empty_files_are_reported(tmp_path)
     assert any(f"{episodes}: 1 non-finite value(s) in column return" in n for n in notes), notes
     (run / "updates.csv").write_text("global_step,aBAR_rollout\n")
     assert r.updates == {} and any(f"{run / 'updates.csv'}: no rows" in n for n in notes)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def test_plots_do_not_import_the_sweep_runner():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = "import sys, plots.table1, plots.make_figures; print('sweep' in sys.modules)"
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_table1_seeds_take_ranges_and_refuse_an_empty_one(capsys):
+    assert data.parse_list("1-3,7", int) == [1, 2, 3, 7]
+    with pytest.raises(SystemExit):
+        table1.main(["runs", "--seeds", "5-1"])
+    assert "--seeds 5-1: range 5-1 is empty" in capsys.readouterr().err
