@@ -5,14 +5,21 @@ episodes.csv (one row per finished episode) and updates.csv (one row per PPO upd
 These files hold everything the table and figures need, so no TensorBoard parsing.
 Whatever cannot be used is reported with its path, never dropped without a word: a
 malformed summary or CSV row, non-finite values, a second copy of one run.
+
+A run's identity is its env id with the version (Pusher-v4 and Pusher-v5 are different tasks),
+its method variant (head, ent_coef, k, d_min, and the trainer settings the sweep passes through
+after `--`, read back from the run's name), total_timesteps, sigma_init and the seed. Runs that
+differ in anything but the seed are never averaged together: the table and the figures draw them
+apart or refuse them (MixedRuns, one line naming the field, its values and the fix).
 """
 
 from __future__ import annotations
 
 import csv
+import os
 import re
 import warnings
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -24,10 +31,12 @@ from variants import (
     ASIDE_DIR,
     D_MIN,
     SIGMA_INIT,
+    USES_K_DMIN,
     BadSummary,
     K,
     Variant,
     incomplete_reason,
+    method_of,
     read_summary,
     variant_of,
 )
@@ -49,6 +58,20 @@ def task_key(task: str):
     return (TASK_ORDER.index(task), "") if task in TASK_ORDER else (len(TASK_ORDER), task)
 
 
+def env_key(env_id: str):
+    """Paper order of the task, then the env id: Pusher-v4 before Pusher-v5."""
+    return task_key(task_name(env_id)), env_id
+
+
+def env_labels(env_ids) -> dict[str, str]:
+    """What a table row or a panel is called: the task name (`Pusher`) when only one version of the
+    task is present, else the env id (`Pusher-v4`, `Pusher-v5`), so that two versions never share
+    a name."""
+    env_ids = set(env_ids)
+    versions = Counter(task_name(e) for e in env_ids)
+    return {e: task_name(e) if versions[task_name(e)] == 1 else e.split("/")[-1] for e in env_ids}
+
+
 def parse_list(text: str, cast=str) -> list:
     """Comma-separated values; integers also take ranges, `1-5,8` (ValueError for `5-1`)."""
     out = []
@@ -64,6 +87,36 @@ def parse_list(text: str, cast=str) -> list:
         else:
             out.append(cast(part))
     return out
+
+
+def trainer_settings(summary: dict, name: str) -> tuple[str, ...]:
+    """The trainer settings a sweep passed through after `--`, read back from the run's name, which
+    sweep.RunSpec.name_pattern makes `{env}__{slug}[_sig.][_k.][_dmin.][_T.][_{flag}{value}...]__s{seed}`:
+    `HalfCheetah-v4__gaussian_num-steps128__s1` -> ("num-steps128",). The cell's own settings
+    (sigma_init, k, d_min, total_timesteps) are in the summary and are not repeated here. A name of
+    another form (a run made by hand, the trainer's default name) gives (): nothing is known."""
+    env = str(summary["env"]).replace("/", "-")
+    prefix, suffix = f"{env}__", f"__s{summary['seed']}"
+    if not (name.startswith(prefix) and name.endswith(suffix)) or len(name) <= len(prefix + suffix):
+        return ()
+    parts = name[len(prefix) : -len(suffix)].split("_")
+    m = method_of(summary)
+    slug = m.slug.split("_")
+    if parts[: len(slug)] != slug:
+        return ()
+    rest = parts[len(slug) :]
+    cell = [f"T{int(summary['total_timesteps'])}"]  # only where it is not the sweep's default budget
+    if float(summary["sigma_init"]) != SIGMA_INIT:
+        cell.append(f"sig{float(summary['sigma_init']):g}")
+    if m.policy in USES_K_DMIN:
+        if float(summary["k"]) != K:
+            cell.append(f"k{float(summary['k']):g}")
+        if float(summary["d_min"]) != D_MIN:
+            cell.append(f"dmin{float(summary['d_min']):g}")
+    for part in cell:
+        if part in rest:
+            rest.remove(part)
+    return tuple(rest)
 
 
 # Columns where NaN is a value, not damage: the trainer logs NaN explained variance for constant returns.
@@ -107,9 +160,17 @@ class Run:
     summary: dict
     log: object = print  # where the CSV warnings go
     variant: Variant = field(init=False)
+    settings: tuple[str, ...] = field(init=False)  # trainer settings passed through (trainer_settings)
 
     def __post_init__(self):
         self.variant = variant_of(self.summary)
+        name = self.summary.get("run_dir")
+        name = Path(name).name if isinstance(name, str) and name else self.path.name
+        self.settings = trainer_settings(self.summary, name)
+
+    @property
+    def total_timesteps(self) -> int:
+        return int(self.summary["total_timesteps"])
 
     @property
     def env(self) -> str:
@@ -148,8 +209,15 @@ class Run:
 
     @property
     def key(self) -> tuple:
-        """What makes two runs copies of one: a second copy of a seed is not another seed."""
-        return self.env, self.variant, self.seed
+        """A run's identity, what makes two runs copies of one: a second copy of a seed is not another
+        seed, and the same seed at another budget or with other trainer settings is another run."""
+        return self.env, self.variant, self.settings, self.total_timesteps, self.seed
+
+    def describe(self) -> str:
+        """`Hopper-v4 CAPG sigma_init 0.5, 300000 steps[, num-steps128]` (the identity but the seed)."""
+        v = self.variant
+        extra = "".join(f", {s}" for s in self.settings)
+        return f"{self.env} {v.label} sigma_init {v.sigma_init:g}, {self.total_timesteps} steps{extra}"
 
     @cached_property
     def episodes(self) -> dict[str, np.ndarray]:
@@ -164,7 +232,7 @@ def load_runs(dirs, log=print) -> tuple[list[Run], list[Run]]:
     """All runs under the given directories (each a run or a tree of runs), but the copies a sweep
     set aside when it redid them (LOGDIR/aside/).
 
-    Returns (complete, others: diverged, interrupted, failed, ...), each (env, variant, seed) once:
+    Returns (complete, others: diverged, interrupted, failed, ...), each run (Run.key) once:
     of several copies the complete one, else the first path, and the others are named in a warning.
     Summaries that cannot be read, or lack a setting, are reported with their path and left out.
     """
@@ -186,9 +254,8 @@ def load_runs(dirs, log=print) -> tuple[list[Run], list[Run]]:
         copies.sort(key=lambda r: (not r.complete, str(r.path)))
         runs.append(copies[0])
         if len(copies) > 1:
-            env, v, seed = copies[0].key
             log(
-                f"warning: {len(copies)} copies of {env} {v.label} sigma_init {v.sigma_init:g} seed {seed}: "
+                f"warning: {len(copies)} copies of {copies[0].describe()} seed {copies[0].seed}: "
                 f"using {copies[0].path}, not {', '.join(str(r.path) for r in copies[1:])}"
             )
     return [r for r in runs if r.complete], [r for r in runs if not r.complete]
@@ -210,6 +277,64 @@ def is_main_setting(v: Variant, sigma_init: float = SIGMA_INIT) -> bool:
     return v.label == "GEntmax" or v.ent_coef == 0.0
 
 
+class MixedRuns(ValueError):
+    """Runs that would be averaged together differ in more than the seed: the message (one line)
+    names the cell, the field, its values and the fix."""
+
+
+def _counted(counts: Counter, unit: str = "") -> str:
+    return ", ".join(f"{value}{unit} ({n} run{'s' if n > 1 else ''})" for value, n in sorted(counts.items()))
+
+
+# The identity of a cell's runs (all but the seed): field, value of a run, and how to choose one.
+NARROWER = "give a directory that holds one of them"
+IDENTITY = (
+    ("env", lambda r: r.env, NARROWER),
+    ("method", lambda r: r.label, NARROWER),
+    ("sigma_init", lambda r: f"{r.variant.sigma_init:g}", NARROWER),
+    ("ent_coef", lambda r: f"{r.variant.ent_coef:g}", NARROWER),
+    ("k", lambda r: "-" if r.variant.k is None else f"{r.variant.k:g}", NARROWER),
+    ("d_min", lambda r: "-" if r.variant.d_min is None else f"{r.variant.d_min:g}", NARROWER),
+    ("trainer settings", lambda r: " ".join(r.settings) or "none", NARROWER),
+    ("total_timesteps", lambda r: str(r.total_timesteps), "choose one with --total-timesteps N"),
+)
+
+
+def check_one_cell(runs, where: str) -> None:
+    """MixedRuns unless the runs differ only in their seed (IDENTITY): such runs are seeds of one cell
+    and may be averaged."""
+    for name, value, fix in IDENTITY:
+        counts = Counter(value(r) for r in runs)
+        if len(counts) > 1:
+            raise MixedRuns(f"{where} mixes runs of {name} {_counted(counts)}: {fix}")
+
+
+def check_one_budget(runs, what: str = "the runs") -> None:
+    """MixedRuns when the runs have several total_timesteps: scores after 300k and 1M steps are not
+    one experiment. The message names each budget, its runs' directory where that separates them,
+    and --total-timesteps."""
+    by_budget = group(runs, lambda r: r.total_timesteps)
+    if len(by_budget) < 2:
+        return
+    places = {}
+    for budget, rs in by_budget.items():
+        try:
+            root = Path(os.path.commonpath([str(r.path.parent if len(rs) > 1 else r.path) for r in rs]))
+        except ValueError:  # absolute and relative paths: no one directory to name
+            continue
+        others = [r for b, o in by_budget.items() if b != budget for r in o]
+        if not any(root == r.path or root in r.path.parents for r in others):
+            places[budget] = root
+    described = ", ".join(
+        f"{b} ({len(rs)} run{'s' if len(rs) > 1 else ''}{f', in {places[b]}' if b in places else ''})"
+        for b, rs in sorted(by_budget.items())
+    )
+    fix = "choose one with --total-timesteps N"
+    if len(places) == len(by_budget):
+        fix += " or give one directory (" + " or ".join(str(places[b]) for b in sorted(places)) + ")"
+    raise MixedRuns(f"{what} mix {len(by_budget)} budgets, total_timesteps {described}: {fix}")
+
+
 def group(runs, key) -> dict:
     out = defaultdict(list)
     for r in runs:
@@ -217,8 +342,8 @@ def group(runs, key) -> dict:
     return dict(out)
 
 
-def sorted_tasks(runs) -> list[str]:
-    return sorted({r.task for r in runs}, key=task_key)
+def sorted_envs(runs) -> list[str]:
+    return sorted({r.env for r in runs}, key=env_key)
 
 
 # --------------------------------------------------------------------------- statistics

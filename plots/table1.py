@@ -1,8 +1,10 @@
 """Table 1 from run directories: final return per task and method, as in the paper.
 
     python -m plots.table1 runs --out plots/out
+    python -m plots.table1 results --total-timesteps 300000 --out plots/out   # one budget of several
 
-Writes table1.md, table1.csv and table1.tex, one block per sigma_init found:
+Writes table1.md, table1.csv and table1.tex, one block per sigma_init (and per set of trainer
+settings passed through the sweep after `--`, e.g. num-steps128) found:
 - mean +- standard error of final_return across seeds, the best mean in bold, and the
   paper's Norm row (per task min-max normalise the method means, average over tasks);
 - beyond the paper, the interquartile mean with 95% stratified-bootstrap CIs (rliable's
@@ -10,6 +12,12 @@ Writes table1.md, table1.csv and table1.tex, one block per sigma_init found:
 - the same tables for final aBAR (no bold or Norm row: lower is not simply better).
 Missing methods, tasks or seeds still give a table; what is missing is listed under it.
 Diverged runs are no scores but are shown: a cell says "(k of n diverged)".
+
+A cell averages seeds of one run identity only (plots.data): a row is one env id, so Pusher-v4
+and Pusher-v5 are two rows (named by the task alone when one version is present). The table
+refuses, with one line naming what differs and the fix, runs of several budgets (total_timesteps:
+choose one with --total-timesteps N, or give a narrower directory). It ends with the budget,
+environments and commits of its runs.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +34,11 @@ import numpy as np
 
 from plots.data import (
     HIGHDIM_TASKS,
+    MixedRuns,
     Run,
+    check_one_budget,
+    check_one_cell,
+    env_labels,
     group,
     iqm_ci,
     is_main_setting,
@@ -34,7 +47,7 @@ from plots.data import (
     mean_se,
     minmax_normalised_means,
     parse_list,
-    sorted_tasks,
+    sorted_envs,
     task_ranges,
 )
 from variants import LABELS, TABLE1_LABELS
@@ -70,14 +83,21 @@ def make_cell(runs: list[Run], metric: str, reps: int) -> Cell:
 
 @dataclass
 class Block:
-    """One sigma_init's table: rows are tasks, columns methods."""
+    """One sigma_init's table (and trainer settings'): rows are tasks (one env id each), columns methods."""
 
     sigma_init: float
     metric: str
-    tasks: list[str]
+    tasks: list[str]  # row names (data.env_labels): the task, or the env id where versions differ
     methods: list[str]
     cells: dict[tuple[str, str], Cell]
-    envs: dict[str, list[str]]  # task -> env ids seen, to state the versions used
+    envs: dict[str, list[str]]  # row -> its env id, to state the versions used
+    settings: tuple[str, ...] = ()  # trainer settings passed through the sweep (data.trainer_settings)
+    total_timesteps: int | None = None
+
+    @property
+    def title(self) -> str:
+        """`sigma_init = 0.5`, with the trainer settings where there are some: the table's first cell."""
+        return ", ".join([f"sigma_init = {fmt_sigma(self.sigma_init)}", *self.settings])
 
     def means(self) -> dict[str, dict[str, float]]:
         return {t: {m: c.mean for (tt, m), c in self.cells.items() if tt == t} for t in self.tasks}
@@ -106,24 +126,38 @@ class Block:
 
 
 def build_blocks(runs: list[Run], metric: str, methods: list[str], reps: int) -> list[Block]:
-    """Blocks from complete runs and diverged ones (counted, not scored); other runs are ignored."""
+    """Blocks from complete runs and diverged ones (counted, not scored); other runs are ignored.
+    One block per (sigma_init, trainer settings); MixedRuns for runs of several budgets, or a cell
+    whose runs differ in more than the seed."""
     runs = [r for r in runs if r.complete or r.status == "diverged"]
+    check_one_budget(runs, "the runs")
+    rows = env_labels(r.env for r in runs)  # over the whole table: a row has one name in every block
     blocks = []
-    for sigma in sorted({r.variant.sigma_init for r in runs}):
-        chosen = [r for r in runs if is_main_setting(r.variant, sigma) and r.label in methods]
+    for sigma, settings in sorted({(r.variant.sigma_init, r.settings) for r in runs}):
+        chosen = [
+            r
+            for r in runs
+            if r.settings == settings and is_main_setting(r.variant, sigma) and r.label in methods
+        ]
         if not chosen:
             continue
-        by_cell = group(chosen, lambda r: (r.task, r.label))
-        envs = {t: sorted({r.env for r in rs}) for t, rs in group(chosen, lambda r: r.task).items()}
+        by_cell = group(chosen, lambda r: (rows[r.env], r.label))
+        for (row, m), rs in by_cell.items():
+            check_one_cell(
+                rs, f"Table 1's cell {row} / {m} (sigma_init {sigma:g}{''.join(f', {s}' for s in settings)})"
+            )
+        envs = sorted_envs(chosen)
         blocks.append(
             Block(
                 sigma_init=sigma,
                 metric=metric,
-                tasks=sorted_tasks(chosen),
+                tasks=[rows[e] for e in envs],
                 # Requested methods without runs stay as "-" columns, as Beta in the paper.
                 methods=list(methods),
                 cells={k: make_cell(v, metric, reps) for k, v in by_cell.items()},
-                envs=envs,
+                envs={rows[e]: [e] for e in envs},
+                settings=settings,
+                total_timesteps=chosen[0].total_timesteps,
             )
         )
     return blocks
@@ -167,7 +201,7 @@ def _norm_text(score: float, n: int, n_tasks: int) -> str:
 
 def rows_of(block: Block, kind: str, reps: int) -> tuple[list[str], list[list[str]], list[list[bool]]]:
     """Header, rows of strings and bold flags for one table: kind is "mean" or "iqm"."""
-    header = [f"sigma_init = {fmt_sigma(block.sigma_init)}", *block.methods]
+    header = [block.title, *block.methods]
     text, bold = [], []
     is_return = block.metric == "final_return"
     for t in block.tasks:
@@ -210,7 +244,9 @@ def latex(header, rows, bold) -> str:
         s = s.replace(PM, r" $\pm$ ").replace("_", r"\_")
         return rf"\textbf{{{s}}}" if b and s != "-" else s
 
-    head = [rf"$\sigma_{{init}} = {header[0].split('= ')[1]}$"] + header[1:]
+    sigma, *settings = header[0].split("= ", 1)[1].split(", ")
+    head = [", ".join([rf"$\sigma_{{init}} = {sigma}$", *(s.replace("_", r"\_") for s in settings)])]
+    head += [h.replace("_", r"\_") for h in header[1:]]
     lines = [
         r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
         r"\toprule",
@@ -256,7 +292,12 @@ def missing(block: Block, seeds: list[int] | None = None) -> list[str]:
 
 def csv_rows(block: Block, reps: int) -> list[dict]:
     out = []
-    base = {"sigma_init": block.sigma_init, "metric": block.metric}
+    base = {
+        "sigma_init": block.sigma_init,
+        "metric": block.metric,
+        "total_timesteps": block.total_timesteps,
+        "settings": " ".join(block.settings),
+    }
     for (t, m), c in sorted(
         block.cells.items(), key=lambda kv: (block.tasks.index(kv[0][0]), LABELS.index(kv[0][1]))
     ):
@@ -296,11 +337,15 @@ def environment(summary: dict) -> str:
     return f"Python {prov['python']}, {packages}"
 
 
+def budget_of(summary: dict) -> str:
+    return f"{int(summary['total_timesteps'])} steps a run"
+
+
 def provenance_lines(runs: list[Run]) -> list[str]:
-    """Which environments and commits the runs come from, with their counts: a table is best made in
-    one environment, and these lines say when it was not."""
+    """The budget, environments and commits the runs come from, with their counts: a table is best made
+    in one environment, and these lines say when it was not."""
     lines = []
-    for what, of in (("environment", environment), ("commit", commit_of)):
+    for what, of in (("budget", budget_of), ("environment", environment), ("commit", commit_of)):
         counts = Counter(of(r.summary) for r in runs).most_common()
         if len(counts) == 1:
             lines.append(f"{what.capitalize()}: {counts[0][0]} (all {counts[0][1]} runs).")
@@ -322,6 +367,8 @@ def write_tables(
 ) -> list[Path]:
     """incomplete: runs that are not complete; the diverged ones are shown in their cells, the others
     listed. seeds: the seeds every cell should have (default: all that any cell has)."""
+    # Every block before any file: a refused table (MixedRuns) writes nothing.
+    blocks = {metric: build_blocks(runs + incomplete, metric, methods, reps) for metric in METRICS}
     out.mkdir(parents=True, exist_ok=True)
     md, tex, rows = ["# Table 1\n"], [], []
     left_out = [r for r in incomplete if r.status != "diverged"]
@@ -330,7 +377,7 @@ def write_tables(
         md += [f"- {line}" for line in left_out_lines(left_out)] + [""]
     any_block = False
     for metric, title in METRICS.items():
-        for b in build_blocks(runs + incomplete, metric, methods, reps):
+        for b in blocks[metric]:
             any_block = True
             versions = ", ".join(e for t in b.tasks for e in b.envs[t])
             for kind, what in (
@@ -338,9 +385,9 @@ def write_tables(
                 ("iqm", "IQM [95% stratified-bootstrap CI]"),
             ):
                 header, text, bold = rows_of(b, kind, reps)
-                md += [f"## {title}, {header[0]}: {what}\n", markdown(header, text, bold), ""]
+                md += [f"## {title}, {b.title}: {what}\n", markdown(header, text, bold), ""]
                 if kind == "mean":
-                    tex += [f"% {title}, {header[0]}: {what}", latex(header, text, bold), ""]
+                    tex += [f"% {title}, {b.title}: {what}", latex(header, text, bold), ""]
             md.append(f"Tasks: {versions}.\n")
             if metric == "final_return":
                 gaps = missing(b, seeds)
@@ -368,6 +415,8 @@ def write_tables(
         "iqm_low",
         "iqm_high",
         "best",
+        "total_timesteps",
+        "settings",
     ]
     with open(paths[2], "w", newline="") as f:
         w = csv.DictWriter(f, fields, restval="")
@@ -380,16 +429,29 @@ def write_tables(
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        epilog="A directory holding runs of several budgets (results/ holds the 300k-step runs/ and the 1M-step "
+        "full/runs/) is refused with a line naming them: choose one with --total-timesteps N, or give "
+        "the narrower directory.",
+    )
     p.add_argument("run_dirs", nargs="+", type=Path, help="run directories or trees of them (e.g. runs/)")
     p.add_argument("--out", type=Path, default=Path("plots/out"))
     p.add_argument("--methods", default=",".join(TABLE1_LABELS), help=f"columns, from {', '.join(LABELS)}")
     p.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples")
     p.add_argument(
-        "--tasks", help="comma-separated task names (default: all found but the high-dimensional ones)"
+        "--tasks",
+        help="comma-separated task names or env ids, e.g. Hopper,Pusher-v5 "
+        "(default: all found but the high-dimensional ones)",
     )
     p.add_argument(
         "--seeds", help="the seeds each cell should have, e.g. 1-10 (default: every seed found), for Missing"
+    )
+    p.add_argument(
+        "--total-timesteps",
+        type=int,
+        metavar="N",
+        help="use only the runs of this budget (needed when the directories hold runs of several)",
     )
     args = p.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -401,14 +463,32 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(f"--seeds {args.seeds}: {e}")
     runs, incomplete = load_runs(args.run_dirs)
+    if args.total_timesteps is not None:
+        budgets = sorted({r.total_timesteps for r in runs + incomplete})
+        runs, incomplete = (
+            [r for r in rs if r.total_timesteps == args.total_timesteps] for rs in (runs, incomplete)
+        )
+        if not runs + incomplete:
+            found = ", ".join(map(str, budgets)) or "none"
+            print(f"note: no runs of --total-timesteps {args.total_timesteps} (budgets found: {found})")
     # Table 1 is the MuJoCo tasks; the high-dimensional ones are Fig. 8's.
     found = {r.task for r in runs + incomplete}
-    wanted = set(args.tasks.split(",")) if args.tasks else found - HIGHDIM_TASKS
-    dropped = sorted(found - wanted)
+    wanted = {t.strip() for t in args.tasks.split(",") if t.strip()} if args.tasks else None
+
+    def keep(r: Run) -> bool:
+        if wanted is None:
+            return r.task not in HIGHDIM_TASKS
+        return bool({r.task, r.env, r.env.split("/")[-1]} & wanted)
+
+    dropped = sorted(found - {r.task for r in runs + incomplete if keep(r)})
     if dropped:
         print(f"note: leaving out tasks {', '.join(dropped)} (choose with --tasks)")
-    runs, incomplete = ([r for r in rs if r.task in wanted] for rs in (runs, incomplete))
-    paths = write_tables(runs, incomplete, args.out, methods, args.reps, seeds)
+    runs, incomplete = ([r for r in rs if keep(r)] for rs in (runs, incomplete))
+    try:
+        paths = write_tables(runs, incomplete, args.out, methods, args.reps, seeds)
+    except MixedRuns as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(paths[0].read_text())
     print("wrote " + ", ".join(map(str, paths)))
     return 0

@@ -3,6 +3,11 @@
 Curves come from updates.csv (per PPO update: aBAR_rollout, action_std) and
 episodes.csv (per episode: return, aBAR); final values from summary.json. A figure
 whose runs are absent from the given directories is skipped with a note.
+
+A panel is one env id and set of trainer settings (plots.data: Pusher-v4 and Pusher-v5, or runs
+with `-- --num-steps 128`, are panels of their own); a curve or point averages seeds of one run
+identity only, and a figure whose runs have several budgets (total_timesteps) is refused
+(MixedRuns): choose one with make_figures' --total-timesteps.
 """
 
 from __future__ import annotations
@@ -11,7 +16,18 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from plots import style
-from plots.data import HIGHDIM_TASKS, Run, group, is_main_setting, mean_se, seed_curves, sorted_tasks
+from plots.data import (
+    HIGHDIM_TASKS,
+    Run,
+    check_one_budget,
+    check_one_cell,
+    env_key,
+    env_labels,
+    group,
+    is_main_setting,
+    mean_se,
+    seed_curves,
+)
 from variants import D_MIN, LABELS, SIGMA_INIT, TABLE1_LABELS, K
 
 BIAS_LABELS = ["Gaussian", "GEntmax", "GBounds"]
@@ -28,6 +44,29 @@ def main_runs(runs: list[Run], labels, sigma_init: float, highdim: bool) -> list
     ]
 
 
+def panel_of(r: Run) -> tuple:
+    return r.env, r.settings
+
+
+def panels(runs: list[Run], name: str) -> list[tuple[tuple, str]]:
+    """(key, title) of each panel of a figure, in the paper's task order: one per env id and trainer
+    settings, titled by the task (the env id where two versions are present) and the settings.
+    MixedRuns when the runs have several budgets."""
+    check_one_budget(runs, f"{name}: the runs")
+    names = env_labels(r.env for r in runs)
+    keys = sorted({panel_of(r) for r in runs}, key=lambda k: (env_key(k[0]), k[1]))
+    return [(k, names[k[0]] + (f" ({' '.join(k[1])})" if k[1] else "")) for k in keys]
+
+
+def cells_of(runs: list[Run], key, name: str, titles: dict, what=str) -> dict:
+    """Runs of the panels in `titles` by (panel, key(run)), each checked to be the seeds of one run
+    identity (MixedRuns if not); what(key) names a cell in the message."""
+    cells = group([r for r in runs if panel_of(r) in titles], lambda r: (panel_of(r), key(r)))
+    for (panel, k), rs in cells.items():
+        check_one_cell(rs, f"{name}: {titles[panel]} / {what(k)}")
+    return cells
+
+
 def _band(ax, curve, color, linestyle="-"):
     x, mean, se = curve
     ax.plot(x, mean, color=color, linestyle=linestyle, linewidth=1.2)
@@ -37,14 +76,14 @@ def _band(ax, curve, color, linestyle="-"):
 def curve_grid(runs, labels, left, right, name, out, log):
     """One panel per task, one colour per method; `left`/`right` are
     (source, column, axis label) read by seed_curves, `right` drawn dashed on a twin axis."""
-    tasks = sorted_tasks(runs)
+    tasks = panels(runs, name)
     if not tasks:
         log(f"{name}: no matching runs, skipped")
         return []
+    by_cell = cells_of(runs, lambda r: r.label, name, dict(tasks))
     fig, axes = style.subplots(len(tasks))
-    by_cell = group(runs, lambda r: (r.task, r.label))
-    shown = [m for m in labels if any((t, m) in by_cell for t in tasks)]
-    for ax, task in zip(axes, tasks):
+    shown = [m for m in labels if any((t, m) in by_cell for t, _ in tasks)]
+    for ax, (task, title) in zip(axes, tasks):
         twin = ax.twinx() if right else None
         for m in shown:
             cell = by_cell.get((task, m))
@@ -53,7 +92,7 @@ def curve_grid(runs, labels, left, right, name, out, log):
             for axis, spec, ls in ((ax, left, "-"), (twin, right, "--")):
                 if spec and (c := seed_curves(cell, spec[0], spec[1])) is not None:
                     _band(axis, c, style.color(m), ls)
-        ax.set_title(task)
+        ax.set_title(title)
         ax.set_xlabel("environment steps")
         # 300000 and 250000 side by side overlap: label steps as 250k, 1M
         ax.xaxis.set_major_formatter(
@@ -114,15 +153,15 @@ def fig6(runs, out, sigma_init=SIGMA_INIT, log=print):
     for Gaussian, GEntmax and GBounds: more boundary actions, lower return?"""
     sel = main_runs(runs, BIAS_LABELS, sigma_init, highdim=False)
     # a task with Gaussian runs alone (table1's) is not a bias experiment: leave it out
-    sel = [r for r in sel if any(o.task == r.task and o.label != "Gaussian" for o in sel)]
-    tasks = sorted_tasks(sel)
+    sel = [r for r in sel if any(panel_of(o) == panel_of(r) and o.label != "Gaussian" for o in sel)]
+    tasks = panels(sel, "fig6_bias")
     if not tasks:
         log("fig6_bias: no Gaussian/GEntmax/GBounds runs, skipped")
         return []
+    by_cell = cells_of(sel, lambda r: r.label, "fig6_bias", dict(tasks))
     fig, axes = style.subplots(len(tasks))
-    by_cell = group(sel, lambda r: (r.task, r.label))
     x = np.arange(len(BIAS_LABELS))
-    for ax, task in zip(axes, tasks):
+    for ax, (task, title) in zip(axes, tasks):
         twin = ax.twinx()
         for i, m in enumerate(BIAS_LABELS):
             cell = by_cell.get((task, m), [])
@@ -146,7 +185,7 @@ def fig6(runs, out, sigma_init=SIGMA_INIT, log=print):
                 i, stats["final_return"][0], yerr=stats["final_return"][1], fmt="o", color="k", capsize=3
             )
         ax.set_xticks(x, BIAS_LABELS)
-        ax.set_title(task)
+        ax.set_title(title)
         ax.set_ylabel("aBAR / std")
         twin.set_ylabel("final return")
     handles = [
@@ -168,20 +207,25 @@ def param_sweep(runs, param: str, fixed: dict, name: str, out, sigma_init, log):
         and r.variant.ent_coef == 0
         and all(getattr(r.variant, k) == v for k, v in fixed.items())
     ]
-    tasks = [t for t in sorted_tasks(sel) if len({getattr(r.variant, param) for r in sel if r.task == t}) > 1]
+    tasks = [
+        (t, title)
+        for t, title in panels(sel, name)
+        if len({getattr(r.variant, param) for r in sel if panel_of(r) == t}) > 1
+    ]
     if not tasks:
         log(f"{name}: no task has SA-TGaussian runs at two or more {param} values, skipped")
         return []
+    points = cells_of(sel, lambda r: getattr(r.variant, param), name, dict(tasks), lambda v: f"{param} {v:g}")
     fig, axes = style.subplots(len(tasks))
-    for ax, task in zip(axes, tasks):
-        cells = group([r for r in sel if r.task == task], lambda r: getattr(r.variant, param))
+    for ax, (task, title) in zip(axes, tasks):
+        cells = {v: rs for (t, v), rs in points.items() if t == task}
         values = sorted(cells)
         ms = np.array([mean_se([r.final("final_return") for r in cells[v]]) for v in values])
         # Even spacing: the d_min grid spans 0.001 to 2 and is read as categories.
         pos = np.arange(len(values))
         ax.errorbar(pos, ms[:, 0], yerr=ms[:, 1], color=style.color("SA-TGaussian"), marker="o", capsize=3)
         ax.set_xticks(pos, [f"{v:g}" for v in values])
-        ax.set_title(task)
+        ax.set_title(title)
         ax.set_xlabel(param)
         ax.set_ylabel("final return")
     fig.tight_layout()

@@ -73,6 +73,25 @@ def write_run(
     return run_dir
 
 
+def write_spec(root: Path, spec: RunSpec, base_return=100.0, **extra) -> Path:
+    """The run of a sweep's RunSpec, in the directory the sweep names it (spec.run_id: its variant
+    suffixes, passthrough flags included), with the summary its settings make."""
+    m = METHODS[spec.method]
+    return write_run(
+        root / spec.run_id,
+        spec.env,
+        m.policy,
+        spec.seed,
+        spec.sigma_init,
+        spec.k,
+        spec.d_min,
+        m.ent_coef,
+        spec.total_timesteps,
+        base_return=base_return,
+        **extra,
+    )
+
+
 def make_run_set(root: Path, seeds=(1, 2, 3), tasks=("HalfCheetah-v4", "Hopper-v4")) -> Path:
     """Table 1 (both sigma_inits), bias, both ablations and one high-dimensional task."""
     specs = []

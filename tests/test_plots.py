@@ -9,9 +9,10 @@ import shutil
 import numpy as np
 import pytest
 from scipy import stats
-from synthetic_runs import make_run_set, write_run
+from synthetic_runs import make_run_set, write_run, write_spec
 
 from plots import analytic, data, make_figures, table1, training
+from sweep import DEFAULT_TIMESTEPS, RunSpec, passthrough_names
 from variants import LABELS, METHODS, method_label
 
 # --------------------------------------------------------------------------- Table 1
@@ -274,7 +275,9 @@ def test_a_second_copy_of_a_run_is_counted_once_and_named(run_set, tmp_path):
     notes, md, csv_text = _table(runs_dir, tmp_path)
     [dup] = [n for n in notes if "copies" in n]
     backup = runs_dir / "old" / original.name
-    assert f"2 copies of Hopper-v4 CAPG sigma_init 0.5 seed 1: using {original}, not {backup}" in dup
+    assert (
+        f"2 copies of Hopper-v4 CAPG sigma_init 0.5, 2048 steps seed 1: using {original}, not {backup}" in dup
+    )
     assert ",Hopper,Hopper-v4,CAPG,3,1 2 3," in csv_text  # not n = 4, seeds "1 1 2 3"
     assert "aside" not in " ".join(notes) + md
 
@@ -332,7 +335,176 @@ def test_malformed_csv_rows_and_non_finite_or_empty_files_are_reported(tmp_path)
     assert r.updates == {} and any(f"{run / 'updates.csv'}: no rows" in n for n in notes)
 
 
-# --------------------------------------------------------------------------- command line
+# --------------------------------------------------------------------------- a run's identity
+
+
+def _spec(env="HalfCheetah-v4", method="gaussian", seed=1, total_timesteps=300_000, extra=(), **kw):
+    settings = {"sigma_init": 0.5, "k": 2.0, "d_min": 0.01, **kw}
+    return RunSpec(
+        env, method, seed, settings["sigma_init"], settings["k"], settings["d_min"], total_timesteps, extra
+    )
+
+
+def _csv_rows(path):
+    import csv
+
+    return list(csv.DictReader(open(path, newline="")))
+
+
+def _finals(runs_dir, pattern):
+    return [
+        json.loads(p.read_text())["final_return"] for p in sorted(runs_dir.glob(f"{pattern}/summary.json"))
+    ]
+
+
+def test_a_logdir_of_two_budgets_is_refused_and_its_budgets_are_chosen_apart(tmp_path, capsys):
+    """Three 300k seeds and five 1M seeds (seed 1 at both): never one cell, nor one seed's copies."""
+    runs_dir = tmp_path / "runs"
+    for method in ("gaussian", "capg"):
+        for seed in (1, 2, 3):
+            write_spec(runs_dir, _spec(method=method, seed=seed), base_return=1000.0)
+        for seed in (1, 2, 3, 4, 5):
+            write_spec(
+                runs_dir,
+                _spec(method=method, seed=seed, total_timesteps=DEFAULT_TIMESTEPS),
+                base_return=3000.0,
+            )
+    out = tmp_path / "out"
+    assert table1.main([str(runs_dir), "--out", str(out), "--reps", "100"]) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert line.startswith(
+        "error: the runs mix 2 budgets, total_timesteps 300000 (6 runs), 1000000 (10 runs)"
+    )
+    assert line.endswith("choose one with --total-timesteps N")
+    assert not out.exists()  # a refused table writes nothing
+
+    for budget, seeds, pattern in (
+        (300_000, "1 2 3", "*gaussian_T300000__s*"),
+        (DEFAULT_TIMESTEPS, "1 2 3 4 5", "*gaussian__s*"),
+    ):
+        assert (
+            table1.main([str(runs_dir), "--out", str(out), "--reps", "100", "--total-timesteps", str(budget)])
+            == 0
+        )
+        [gauss] = [
+            r
+            for r in _csv_rows(out / "table1.csv")
+            if (r["task"], r["method"], r["metric"]) == ("HalfCheetah", "Gaussian", "final_return")
+        ]
+        assert (gauss["n"], gauss["seeds"], gauss["total_timesteps"]) == (
+            str(len(seeds.split())),
+            seeds,
+            str(budget),
+        )
+        assert float(gauss["mean"]) == pytest.approx(np.mean(_finals(runs_dir, pattern)))
+        assert f"Budget: {budget} steps a run" in (out / "table1.md").read_text()
+    capsys.readouterr()
+
+    # the figures: refused as well, drawn from one budget when it is chosen
+    figs = tmp_path / "figs"
+    assert make_figures.main([str(runs_dir), "--out", str(figs), "--only", "fig7"]) == 2
+    assert "fig7_learning_curves: the runs mix 2 budgets" in capsys.readouterr().err
+    args = [str(runs_dir), "--out", str(figs), "--only", "fig7", "--total-timesteps", "300000"]
+    assert make_figures.main(args) == 0
+    assert (figs / "fig7_learning_curves.png").stat().st_size > 1000
+
+
+def test_a_budgets_refusal_names_the_directories_that_separate_them(tmp_path, capsys):
+    for seed in (1, 2):
+        write_spec(tmp_path / "short", _spec(seed=seed))
+        write_spec(tmp_path / "long" / "runs", _spec(seed=seed, total_timesteps=DEFAULT_TIMESTEPS))
+    assert table1.main([str(tmp_path), "--out", str(tmp_path / "out"), "--reps", "100"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"300000 (2 runs, in {tmp_path / 'short'}), 1000000 (2 runs, in {tmp_path / 'long' / 'runs'})" in err
+    )
+    assert f"or give one directory ({tmp_path / 'short'} or {tmp_path / 'long' / 'runs'})" in err
+
+
+def test_env_versions_are_rows_and_panels_of_their_own(tmp_path):
+    runs_dir = tmp_path / "runs"
+    for env, base in (("Pusher-v4", -30.0), ("Pusher-v5", -60.0)):
+        for method in ("gaussian", "capg"):
+            for seed in (1, 2, 3):
+                write_spec(runs_dir, _spec(env=env, method=method, seed=seed), base_return=base)
+    write_spec(runs_dir, _spec(env="Hopper-v4"))
+    notes, md, _ = _table(runs_dir, tmp_path)
+    rows = [line.split(" |")[0] for line in md.splitlines() if line.startswith("| ")]
+    assert rows[1:4] == ["| Hopper", "| Pusher-v4", "| Pusher-v5"]  # paper order, then the version
+    assert "| Pusher |" not in md and "Tasks: Hopper-v4, Pusher-v4, Pusher-v5." in md
+    cells = {(r["task"], r["env"], r["method"]): r for r in _csv_rows(tmp_path / "out" / "table1.csv")
+             if r["metric"] == "final_return"}  # fmt: skip
+    for env in ("Pusher-v4", "Pusher-v5"):
+        cell = cells[(env, env, "Gaussian")]
+        assert cell["n"] == "3"
+        assert float(cell["mean"]) == pytest.approx(np.mean(_finals(runs_dir, f"{env}__gaussian_*")))
+    runs, _ = data.load_runs([runs_dir], log=notes.append)
+    assert [title for _, title in training.panels(runs, "fig7")] == ["Hopper", "Pusher-v4", "Pusher-v5"]
+    assert training.fig7(runs, tmp_path / "figs", log=notes.append)
+
+    # one version alone is the task's plain name
+    for p in runs_dir.glob("Pusher-v5__*"):
+        shutil.rmtree(p)
+    _, md, _ = _table(runs_dir, tmp_path)
+    assert "| Pusher |" in md and "Pusher-v4 |" not in md and "Tasks: Hopper-v4, Pusher-v4." in md
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        _spec(extra=("--num-steps", "128")),
+        _spec(total_timesteps=DEFAULT_TIMESTEPS, extra=("--num-steps=128", "--gae-lambda", "0.9")),
+        _spec(
+            method="sa-tgaussian", sigma_init=1.0, k=3.0, d_min=0.1, extra=("--norm-adv", "--k-steps", "2")
+        ),
+        _spec(method="gentmax", sigma_init=1.0),
+        _spec(method="logit", k=3.0),  # logit ignores k: the name has no k part
+    ],
+    ids=lambda s: s.run_id,
+)
+def test_trainer_settings_are_read_back_from_the_sweeps_run_name(spec, tmp_path):
+    write_spec(tmp_path, spec)
+    [run], _ = data.load_runs([tmp_path])
+    assert run.settings == passthrough_names(list(spec.extra))
+
+
+def test_runs_with_passthrough_settings_are_a_variant_of_their_own(tmp_path):
+    runs_dir = tmp_path / "runs"
+    for seed in (1, 2, 3):
+        for method in ("gaussian", "capg"):
+            write_spec(runs_dir, _spec(method=method, seed=seed), base_return=1000.0)
+        write_spec(runs_dir, _spec(seed=seed, extra=("--num-steps", "128")), base_return=100.0)
+    _, md, _ = _table(runs_dir, tmp_path)
+    assert "## Final return, sigma_init = 0.5: mean" in md
+    assert "## Final return, sigma_init = 0.5, num-steps128: mean" in md
+    plain, passed = (
+        [r for r in _csv_rows(tmp_path / "out" / "table1.csv")
+         if r["metric"] == "final_return" and r["method"] == "Gaussian" and r["task"] != "Norm"
+         and r["settings"] == settings]
+        for settings in ("", "num-steps128")
+    )  # fmt: skip
+    assert [r["n"] for r in plain + passed] == ["3", "3"]
+    assert float(plain[0]["mean"]) == pytest.approx(np.mean(_finals(runs_dir, "*gaussian_T300000__s*")))
+    assert float(passed[0]["mean"]) == pytest.approx(np.mean(_finals(runs_dir, "*num-steps128__s*")))
+    tex = (tmp_path / "out" / "table1.tex").read_text()
+    assert r"$\sigma_{init} = 0.5$, num-steps128 & Gaussian" in tex
+    runs, _ = data.load_runs([runs_dir])
+    panels = training.panels(training.main_runs(runs, METHODS6, 0.5, highdim=False), "fig7")
+    assert [title for _, title in panels] == ["HalfCheetah", "HalfCheetah (num-steps128)"]
+
+
+def test_a_cell_of_two_entropy_coefficients_is_refused(tmp_path, capsys):
+    """A hand-made GEntmax at ent_coef 0.02 is a GEntmax, but not a seed of the 0.01 cell."""
+    for seed in (1, 2):
+        write_spec(tmp_path, _spec(method="gentmax", seed=seed))
+        write_run(tmp_path / f"HalfCheetah-v4__gentmax002__s{seed}", "HalfCheetah-v4", "gaussian", seed,
+                  ent_coef=0.02, total_timesteps=300_000)  # fmt: skip
+    assert (
+        table1.main([str(tmp_path), "--out", str(tmp_path / "out"), "--methods", "GEntmax", "--reps", "100"])
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "HalfCheetah / GEntmax (sigma_init 0.5) mixes runs of ent_coef 0.01 (2 runs), 0.02 (2 runs)" in err
 
 
 def test_plots_do_not_import_the_sweep_runner():

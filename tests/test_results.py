@@ -1,5 +1,6 @@
 """The committed reduced reproduction (results/) is what the scripts make from its runs."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -27,3 +28,22 @@ def test_committed_summaries_carry_no_machine_paths():
         s = json.loads(p.read_text())
         assert s["run_dir"] == p.parent.name, p
         assert not [v for v in s.values() if isinstance(v, str) and v.startswith(("/", "~"))], p
+
+
+@pytest.mark.skipif(not (RESULTS / "full" / "runs").is_dir(), reason="no committed 1M-step runs")
+def test_results_of_two_budgets_are_refused_and_the_reduced_budget_gives_the_committed_table(
+    tmp_path, capsys
+):
+    """results/ holds the reduced 300k-step runs and the 1M-step full grid: never one table."""
+    assert table1.main([str(RESULTS), "--out", str(tmp_path / "both")]) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert re.fullmatch(
+        rf"error: the runs mix 2 budgets, total_timesteps 300000 \(\d+ runs, in {re.escape(str(RESULTS / 'runs'))}\), "
+        rf"1000000 \(\d+ runs, in {re.escape(str(RESULTS / 'full' / 'runs'))}\): choose one with --total-timesteps N "
+        rf"or give one directory \(.*\)",
+        line,
+    ), line
+    assert not (tmp_path / "both").exists()
+    table1.main([str(RESULTS), "--out", str(tmp_path), "--total-timesteps", "300000"])
+    for name in ("table1.md", "table1.csv"):
+        assert (tmp_path / name).read_text() == (RESULTS / name).read_text(), name
