@@ -119,6 +119,14 @@ def trainer_settings(summary: dict, name: str) -> tuple[str, ...]:
     return tuple(rest)
 
 
+def mujoco_version(summary: dict) -> str | None:
+    """The mujoco version of the run's provenance, None where it was not recorded."""
+    prov = summary.get("provenance")
+    packages = prov.get("packages") if isinstance(prov, dict) else None
+    version = packages.get("mujoco") if isinstance(packages, dict) else None
+    return str(version) if version else None
+
+
 # Columns where NaN is a value, not damage: the trainer logs NaN explained variance for constant returns.
 MAY_BE_NAN = {"losses/explained_variance"}
 
@@ -171,6 +179,15 @@ class Run:
     @property
     def total_timesteps(self) -> int:
         return int(self.summary["total_timesteps"])
+
+    @property
+    def mujoco_major(self) -> str | None:
+        v = mujoco_version(self.summary)
+        return v.split(".")[0] if v else None
+
+    @property
+    def mujoco(self) -> str | None:
+        return mujoco_version(self.summary)
 
     @property
     def env(self) -> str:
@@ -301,12 +318,19 @@ IDENTITY = (
 
 
 def check_one_cell(runs, where: str) -> None:
-    """MixedRuns unless the runs differ only in their seed (IDENTITY): such runs are seeds of one cell
-    and may be averaged."""
+    """MixedRuns unless the runs differ only in their seed (IDENTITY) and were made with one mujoco
+    major version (where recorded): such runs are seeds of one cell and may be averaged."""
     for name, value, fix in IDENTITY:
         counts = Counter(value(r) for r in runs)
         if len(counts) > 1:
             raise MixedRuns(f"{where} mixes runs of {name} {_counted(counts)}: {fix}")
+    majors = Counter(r.mujoco_major for r in runs if r.mujoco_major is not None)
+    if len(majors) > 1:
+        versions = Counter(r.mujoco for r in runs if r.mujoco is not None)
+        raise MixedRuns(
+            f"{where} mixes runs of mujoco {_counted(versions)}, whose major versions simulate differently:"
+            " give a directory whose runs come from one mujoco major version"
+        )
 
 
 def check_one_budget(runs, what: str = "the runs") -> None:

@@ -16,8 +16,8 @@ Diverged runs are no scores but are shown: a cell says "(k of n diverged)".
 A cell averages seeds of one run identity only (plots.data): a row is one env id, so Pusher-v4
 and Pusher-v5 are two rows (named by the task alone when one version is present). The table
 refuses, with one line naming what differs and the fix, runs of several budgets (total_timesteps:
-choose one with --total-timesteps N, or give a narrower directory). It ends with the budget,
-environments and commits of its runs.
+choose one with --total-timesteps N, or give a narrower directory) and a cell whose runs come from
+different mujoco major versions. It ends with the budget, environments and commits of its runs.
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ class Block:
 def build_blocks(runs: list[Run], metric: str, methods: list[str], reps: int) -> list[Block]:
     """Blocks from complete runs and diverged ones (counted, not scored); other runs are ignored.
     One block per (sigma_init, trainer settings); MixedRuns for runs of several budgets, or a cell
-    whose runs differ in more than the seed."""
+    whose runs differ in more than the seed or in mujoco's major version."""
     runs = [r for r in runs if r.complete or r.status == "diverged"]
     check_one_budget(runs, "the runs")
     rows = env_labels(r.env for r in runs)  # over the whole table: a row has one name in every block
@@ -328,13 +328,29 @@ def csv_rows(block: Block, reps: int) -> list[dict]:
     return out
 
 
+# Provenance keys about the machine, listed where a summary has them (never a reason to refuse).
+MACHINE_KEYS = ("cpu", "blas")
+
+
+def _text(value) -> str:
+    if isinstance(value, dict):
+        return " ".join(f"{k} {v}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return " ".join(map(str, value))
+    return str(value)
+
+
 def environment(summary: dict) -> str:
-    """The environment a run was made in (Python and the package versions of its provenance)."""
+    """The environment a run was made in (Python and the package versions of its provenance, and the
+    machine's cpu and blas where recorded)."""
     prov = summary.get("provenance")
-    if not prov:
+    if not isinstance(prov, dict) or not prov:
         return "not recorded"
-    packages = ", ".join(f"{name} {version or 'absent'}" for name, version in prov["packages"].items())
-    return f"Python {prov['python']}, {packages}"
+    packages = prov.get("packages") or {}
+    parts = [f"Python {prov.get('python', 'not recorded')}"]
+    parts += [f"{name} {version or 'absent'}" for name, version in packages.items()]
+    parts += [f"{key} {_text(prov[key])}" for key in MACHINE_KEYS if prov.get(key)]
+    return ", ".join(parts)
 
 
 def budget_of(summary: dict) -> str:

@@ -73,6 +73,18 @@ def write_run(
     return run_dir
 
 
+def provenance(mujoco="2.3.7", **machine) -> dict:
+    """A summary's `provenance` as the trainer writes it; `machine`: keys such as cpu or blas."""
+    packages = {
+        "torch": "2.13.0+cpu",
+        "numpy": "2.4.6",
+        "scipy": "1.17.1",
+        "gymnasium": "1.4.0",
+        "mujoco": mujoco,
+    }
+    return {"python": "3.11.7", "packages": packages, "commit": "a" * 40, "dirty": False, **machine}
+
+
 def write_spec(root: Path, spec: RunSpec, base_return=100.0, **extra) -> Path:
     """The run of a sweep's RunSpec, in the directory the sweep names it (spec.run_id: its variant
     suffixes, passthrough flags included), with the summary its settings make."""

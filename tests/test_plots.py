@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 from scipy import stats
-from synthetic_runs import make_run_set, write_run, write_spec
+from synthetic_runs import make_run_set, provenance, write_run, write_spec
 
 from plots import analytic, data, make_figures, table1, training
 from sweep import DEFAULT_TIMESTEPS, RunSpec, passthrough_names
@@ -255,13 +255,20 @@ def test_table1_says_which_environments_and_commits_its_runs_come_from(run_set, 
             "dirty": False}  # fmt: skip
     for i, summary_path in enumerate(sorted(runs_dir.glob("*/summary.json"))):
         s = json.loads(summary_path.read_text())
-        newer = {**prov, "packages": {**prov["packages"], "mujoco": "3.3.0"}, "dirty": True}
-        s["provenance"] = newer if i % 4 == 0 else prov  # a quarter of the runs from another environment
+        # a quarter of the runs from another environment (one mujoco major: no cell is refused), on
+        # a machine whose cpu and blas the provenance records
+        newer = {**prov, "packages": {**prov["packages"], "mujoco": "2.3.8"}, "dirty": True,
+                 "cpu": "AMD EPYC 7B13", "blas": "openblas 0.3.27"}  # fmt: skip
+        s["provenance"] = newer if i % 4 == 0 else prov
         summary_path.write_text(json.dumps(s))
     _, md, _ = _table(runs_dir, tmp_path)
     assert "Runs from 2 environments:" in md and "Runs from 2 commits:" in md
     lines = [line for line in md.splitlines() if line.startswith("- Python 3.11.7")]
-    assert [line.split("mujoco ")[1].split(" ")[0] for line in lines] == ["2.3.7", "3.3.0"]  # most first
+    assert [line.split("mujoco ")[1].split(" ")[0] for line in lines] == ["2.3.7", "2.3.8,"]  # most first
+    assert lines[1].startswith(
+        "- Python 3.11.7, torch 2.13.0, mujoco 2.3.8, cpu AMD EPYC 7B13, blas openblas"
+    )
+    assert "cpu" not in lines[0]
     counts = [int(line.split("(")[-1].split()[0]) for line in lines]
     assert sum(counts) <= len(list(runs_dir.glob("*/summary.json"))) and counts[0] > counts[1] > 0
     assert f"- {'a' * 12} with uncommitted changes (" in md
@@ -491,6 +498,30 @@ def test_runs_with_passthrough_settings_are_a_variant_of_their_own(tmp_path):
     runs, _ = data.load_runs([runs_dir])
     panels = training.panels(training.main_runs(runs, METHODS6, 0.5, highdim=False), "fig7")
     assert [title for _, title in panels] == ["HalfCheetah", "HalfCheetah (num-steps128)"]
+
+
+def test_a_cell_mixing_mujoco_major_versions_is_refused(tmp_path, capsys):
+    runs_dir = tmp_path / "runs"
+    for seed, mujoco in ((1, "2.3.7"), (2, "2.3.7"), (3, "3.1.6")):
+        write_spec(runs_dir, _spec(seed=seed), provenance=provenance(mujoco, cpu=f"cpu {seed}"))
+        write_spec(
+            runs_dir, _spec(method="capg", seed=seed), provenance=provenance("2.3.7", blas=f"blas {seed}")
+        )
+    assert table1.main([str(runs_dir), "--out", str(tmp_path / "out"), "--reps", "100"]) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert line.startswith(
+        "error: Table 1's cell HalfCheetah / Gaussian (sigma_init 0.5) mixes runs of mujoco"
+    )
+    assert "2.3.7 (2 runs), 3.1.6 (1 run)" in line
+    assert make_figures.main([str(runs_dir), "--out", str(tmp_path / "figs"), "--only", "fig7"]) == 2
+    assert "fig7_learning_curves: HalfCheetah / Gaussian mixes runs of mujoco" in capsys.readouterr().err
+    # another minor version, other cpus and blas: one cell, the environments listed
+    s = json.loads((runs_dir / "HalfCheetah-v4__gaussian_T300000__s3" / "summary.json").read_text())
+    s["provenance"]["packages"]["mujoco"] = "2.3.8"
+    (runs_dir / "HalfCheetah-v4__gaussian_T300000__s3" / "summary.json").write_text(json.dumps(s))
+    assert table1.main([str(runs_dir), "--out", str(tmp_path / "out"), "--reps", "100"]) == 0
+    md = (tmp_path / "out" / "table1.md").read_text()
+    assert "Runs from 6 environments:" in md and "mujoco 2.3.8, cpu cpu 3 (1 runs)" in md
 
 
 def test_a_cell_of_two_entropy_coefficients_is_refused(tmp_path, capsys):
