@@ -17,7 +17,9 @@ import argparse
 import dataclasses
 import json
 import os
+import pickle
 import sys
+import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -67,9 +69,18 @@ def run_episodes(env: gym.Env, agent, obs_rms, episodes: int, seed: int, stochas
 def _read_json(path: str) -> dict | None:
     try:
         with open(path) as f:
-            return json.load(f)
+            settings = json.load(f)
     except FileNotFoundError:
         return None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(
+            f"{path} cannot be read as JSON ({e}): the run's files are damaged; retrain it"
+        ) from e
+    if not isinstance(settings, dict):
+        raise ConfigError(
+            f"{path} holds no settings (a JSON object): the run's files are damaged; retrain it"
+        )
+    return settings
 
 
 def load_settings(run_dir: str):
@@ -90,7 +101,15 @@ def load_settings(run_dir: str):
                 f"(which writes {MODEL_FILE} and {OBS_RMS_FILE}); retrain it with --save-model"
             )
     names = {f.name for f in dataclasses.fields(pc.Args)}
-    return pc.Args(**{key: value for key, value in settings.items() if key in names})
+    args = pc.Args(**{key: value for key, value in settings.items() if key in names})
+    try:
+        pc.check_args(dataclasses.replace(args, exp_name="", num_seeds=1, track=False))
+        make_head(args.policy, 1, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
+    except (ConfigError, TypeError, ValueError) as e:
+        raise ConfigError(
+            f"the settings in {run_dir} are not a run's ({e}): the run's files are damaged"
+        ) from e
+    return args
 
 
 def make_agent(args, obs_dim: int, act_dim: int, state: dict):
@@ -106,17 +125,28 @@ def make_agent(args, obs_dim: int, act_dim: int, state: dict):
 
 def load_agent(run_dir: str, args, env: gym.Env):
     """The agent of the run, its head made from the run's settings, with the saved state_dict."""
-    state = torch.load(os.path.join(run_dir, MODEL_FILE), weights_only=True)
-    return make_agent(
-        args, int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)), state
-    )
+    path = os.path.join(run_dir, MODEL_FILE)
+    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
+    try:
+        return make_agent(args, obs_dim, act_dim, torch.load(path, weights_only=True))
+    except (OSError, EOFError, RuntimeError, pickle.UnpicklingError, AttributeError, TypeError) as e:
+        first_line = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ConfigError(
+            f"{path} is not this run's agent ({type(e).__name__}: {first_line}): the file is damaged or "
+            "belongs to another run; retrain with --save-model"
+        ) from e
 
 
 def load_obs_rms(run_dir: str) -> gym.wrappers.utils.RunningMeanStd:
     """The observation statistics that --save-model saved (env 0's at the end of training)."""
-    saved = np.load(os.path.join(run_dir, OBS_RMS_FILE))
-    rms = gym.wrappers.utils.RunningMeanStd(shape=saved["mean"].shape)
-    rms.mean, rms.var, rms.count = saved["mean"], saved["var"], float(saved["count"])
+    path = os.path.join(run_dir, OBS_RMS_FILE)
+    try:
+        with np.load(path) as saved:
+            rms = gym.wrappers.utils.RunningMeanStd(shape=saved["mean"].shape)
+            rms.mean, rms.var, rms.count = saved["mean"], saved["var"], float(saved["count"])
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ConfigError(f"{path} cannot be read ({type(e).__name__}: {e}): the file is damaged; "
+                          "retrain with --save-model") from e  # fmt: skip
     return rms
 
 
@@ -126,6 +156,8 @@ def evaluate_run(run_dir: str, episodes: int = 10, stochastic: bool = False, cap
     by default the run's seed + EVAL_SEED_OFFSET, as the trainer's --eval-episodes."""
     if episodes < 1:
         raise ConfigError(f"--episodes {episodes}: evaluate at least one episode")
+    if seed is not None and not 0 <= seed < 2**32:
+        raise ConfigError(f"--seed {seed}: a seed is a whole number in [0, 2**32)")
     args = load_settings(run_dir)
     seed = args.seed + EVAL_SEED_OFFSET if seed is None else seed
     # Every evaluation episode is recorded, next to the trainer's videos, under its own prefix.

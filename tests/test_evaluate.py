@@ -93,16 +93,39 @@ def test_the_saved_observation_statistics_are_used(saved, tmp_path, monkeypatch)
         ("obs_rms.npz", [], "has no obs_rms.npz: .* retrain it with --save-model"),
         ("summary.json args.json", [], "neither args.json nor summary.json: it is not a run directory"),
         ("", ["--episodes", "0"], "--episodes 0: evaluate at least one episode"),
+        ("", ["--seed", "-1"], "--seed -1: a seed is a whole number"),
+        ("args.json:{not-json", [], "args.json cannot be read as JSON"),
+        ("args.json:[1,2]", [], "args.json holds no settings"),
+        ('args.json:{"policy":"nope"}', [], "are not a run's"),
+        ("agent.cleanrl_model:truncated", [], "agent.cleanrl_model is not this run's agent"),
+        ("obs_rms.npz:truncated", [], "obs_rms.npz cannot be read"),
     ],
 )
 def test_bad_input_gets_a_one_line_error(saved, tmp_path, capsys, remove, argv, message):
     run_dir = copy_run(saved, tmp_path)
     for name in remove.split():
-        os.remove(os.path.join(run_dir, name))
+        name, damaged, text = name.partition(":")
+        path = os.path.join(run_dir, name)
+        if not damaged:
+            os.remove(path)
+        elif text == "truncated":  # a copy cut short, as a full disk or a killed copy leaves it
+            with open(path, "rb") as f:
+                head = f.read(100)
+            with open(path, "wb") as f:
+                f.write(head)
+        else:
+            with open(path, "w") as f:
+                f.write(text)
     with pytest.raises(SystemExit, match=rf"^error: .*{message}") as e:
         evaluate.main([run_dir, *argv])
     assert "\n" not in str(e.value)
     assert not os.path.exists(os.path.join(run_dir, "eval.json"))
+
+
+def test_a_non_integer_seed_is_a_usage_error(saved, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        evaluate.main([copy_run(saved, tmp_path), "--seed", "1.5"])
+    assert e.value.code == 2 and "argument --seed: invalid int value: '1.5'" in capsys.readouterr().err
 
 
 def test_a_missing_run_directory_is_named(tmp_path):
