@@ -7,8 +7,9 @@
     bash run_sweep.sh table1 --pack 1 -j 2     # one trainer process per seed
 
 Each run (one seed) has its own directory LOGDIR/<env>__<variant>__s<seed>, named only
-by its settings, so rerunning a sweep skips what is complete and redoes anything else
-(variants.incomplete_reason), keeping the old directory in LOGDIR/aside/. One trainer
+by its settings, so rerunning a sweep skips what is complete, or diverged (a result; unless
+--redo-diverged), with its settings and this environment's provenance (unless --accept-provenance),
+and redoes anything else (run_state), keeping the old directory in LOGDIR/aside/. One trainer
 process trains up to --pack consecutive seeds of a cell (`--seed 1 --num-seeds 5`), still
 one directory and one result per seed; --pack 1 gives every run a process of its own.
 Arguments after `--` go to every trainer call and into the run names. The trainers run
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -45,7 +47,9 @@ from variants import (
     K,
     incomplete_reason,
     lock_run_dir,
+    provenance_differences,
     read_summary,
+    same_setting,
     variant_name,
 )
 
@@ -319,6 +323,115 @@ def is_complete(logdir: Path, spec: RunSpec) -> bool:
     return why_incomplete(logdir, spec) is None
 
 
+@functools.cache
+def here_provenance() -> dict:
+    """The provenance a run trained now records: the trainer's own function, run in this Python, which
+    is the trainer's (the default trainer is this interpreter, sys.executable, on this checkout's
+    ppo_continuous.py); with envpool's version, which counts only for the runs that recorded it."""
+    from ppo_continuous import provenance  # here only: ~0.3 s of imports more than variants'
+
+    return provenance("envpool")
+
+
+@dataclass(frozen=True)
+class Resume:
+    """What a rerun keeps. `here`: the provenance a kept run's must match (None: no check);
+    `accept_provenance` keeps the runs that differ anyway (and still counts them); a diverged run is a
+    result, kept, unless `redo_diverged`."""
+
+    here: dict | None = None
+    accept_provenance: bool = False
+    redo_diverged: bool = False
+
+
+@dataclass(frozen=True)
+class RunState:
+    action: str  # keep | redo | new (nothing in the run's place)
+    status: str = ""  # of a kept run: complete | diverged
+    reason: str = ""  # why a run is redone
+    differences: tuple[str, ...] = ()  # of a finished run's provenance from `here`'s
+    detail: str = ""  # a kept diverged run's `diverged`
+
+
+def run_state(logdir: Path, spec: RunSpec, rules: Resume = Resume()) -> RunState:
+    """Whether a rerun keeps the spec's run: a complete run, or a diverged one (unless redo_diverged),
+    with this spec's settings and, unless accept_provenance, `here`'s provenance; else why not."""
+    path = run_dir(logdir, spec)
+    if not os.path.lexists(path):
+        return RunState("new")
+    try:
+        summary = read_summary(path)
+    except BadSummary as e:
+        return RunState("redo", reason=str(e))
+    settings = spec.settings()
+    if summary.get("status") == "diverged":
+        wrong = [k for k, v in settings.items() if not same_setting(summary[k], v)]
+        if wrong:
+            return RunState("redo", reason=f"{wrong[0]} {summary[wrong[0]]!r}, not {settings[wrong[0]]!r}")
+        if rules.redo_diverged:
+            return RunState("redo", reason="diverged (--redo-diverged)")
+        status = "diverged"
+    else:
+        why = incomplete_reason(summary, settings)
+        if why:
+            return RunState("redo", reason=why)
+        status = "complete"
+    differences = ()
+    if rules.here is not None:
+        differences = tuple(provenance_differences(summary.get("provenance"), rules.here))
+    detail = str(summary.get("diverged", "")) if status == "diverged" else ""
+    if differences and not rules.accept_provenance:
+        reason = "provenance differs: " + ", ".join(differences)
+        return RunState("redo", status, reason, differences)
+    return RunState("keep", status, differences=differences, detail=detail)
+
+
+@dataclass
+class Survey:
+    """The grid's runs as a rerun finds them: each spec's RunState, in the grid's order."""
+
+    states: dict[RunSpec, RunState]
+
+    def kept(self, status: str) -> list[RunSpec]:
+        return [s for s, st in self.states.items() if st.action == "keep" and st.status == status]
+
+    @property
+    def todo(self) -> list[RunSpec]:
+        return [s for s, st in self.states.items() if st.action != "keep"]
+
+    def provenance_line(self, accepted: bool) -> str | None:
+        """`12 complete runs differ in provenance: mujoco 3.1.6 (here 2.3.7): 12; ...`, or None if none do."""
+        differ = [st for st in self.states.values() if st.differences]
+        if not differ:
+            return None
+        counts = Counter(d for st in differ for d in st.differences)
+        what = "; ".join(f"{d}: {n}" for d, n in counts.most_common())
+        kinds = "complete" if all(st.status == "complete" for st in differ) else "complete or diverged"
+        tail = (
+            "counted as they are (--accept-provenance)"
+            if accepted
+            else "rerun them, or pass --accept-provenance"
+        )
+        return f"{len(differ)} {kinds} run{'s' * (len(differ) > 1)} differ in provenance: {what}; {tail}"
+
+    def redo_line(self) -> str | None:
+        """Why the runs found in place are redone, counted: `3 runs to redo ...: status 'failed': 2; ...`."""
+        reasons = Counter(
+            "provenance differs" if st.reason.startswith("provenance") else st.reason
+            for st in self.states.values()
+            if st.action == "redo"
+        )
+        if not reasons:
+            return None
+        n = sum(reasons.values())
+        what = "; ".join(f"{r}: {k}" for r, k in reasons.most_common())
+        return f"{n} run{'s' * (n > 1)} to redo (the old ones go to {ASIDE_DIR}/, never deleted): {what}"
+
+
+def survey(logdir: Path, specs: list[RunSpec], rules: Resume = Resume()) -> Survey:
+    return Survey({s: run_state(logdir, s, rules) for s in specs})
+
+
 class RunBusy(Exception):
     """A live trainer holds the run directory (another sweep's, or one a killed sweep left)."""
 
@@ -364,7 +477,9 @@ _PR_SET_PDEATHSIG = 1
 @dataclass
 class Result:
     spec: RunSpec
-    status: str  # done | skipped | failed | diverged | interrupted
+    # done | skipped (complete before) | failed | diverged | interrupted | kept-diverged (diverged before:
+    # final unless --redo-diverged)
+    status: str
     log: Path
     seconds: float = 0.0
     detail: str = ""
@@ -668,18 +783,28 @@ def processes_text(n: int) -> str:
     return f"{n} trainer process{'' if n == 1 else 'es'}"
 
 
-def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic,
-            pack: int = 1) -> list[Result]:  # fmt: skip
-    """The specs not yet complete, in packs of up to `pack` seeds (make_packs), on `workers` threads
-    that each hand one pack at a time to the backend; a KeyboardInterrupt stops them all."""
+def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic, pack: int = 1,
+            rules: Resume = Resume()) -> list[Result]:  # fmt: skip
+    """The specs whose runs `rules` does not keep (run_state), in packs of up to `pack` seeds (make_packs),
+    on `workers` threads that each hand one pack at a time to the backend; a KeyboardInterrupt stops them
+    all."""
     start = clock()
-    complete = {s for s in specs if is_complete(backend.logdir, s)}
-    results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in specs if s in complete]
-    todo = [s for s in specs if s not in complete]
+    found = survey(backend.logdir, specs, rules)
+    results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in found.kept("complete")]
+    results += [Result(s, "kept-diverged", log_path(backend.logdir, s), detail=found.states[s].detail)
+                for s in found.kept("diverged")]  # fmt: skip
+    order = {s: i for i, s in enumerate(specs)}
+    results.sort(key=lambda r: order[r.spec])
+    todo = found.todo
     packs = make_packs(todo, pack)
     processes = f" ({processes_text(len(packs))} of up to {pack} seeds)" if len(packs) < len(todo) else ""
-    log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers"
-        + processes)  # fmt: skip
+    diverged = len(found.kept("diverged"))
+    kept = f", {diverged} diverged (kept: --redo-diverged reruns)" if diverged else ""
+    log(f"{len(specs)} runs: {len(found.kept('complete'))} already complete{kept}, {len(todo)} to run with "
+        f"{workers} workers" + processes)  # fmt: skip
+    for line in (found.provenance_line(rules.accept_provenance), found.redo_line()):
+        if line:
+            log(line)
     pool = cf.ThreadPoolExecutor(max_workers=workers)
     futures = {pool.submit(backend.run, p): p for p in packs}
     pending = set(futures)
@@ -714,11 +839,18 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
 
 
 def report(results: list[Result], log=print) -> int:
-    statuses = ("done", "skipped", "failed", "diverged", "interrupted")
+    """The closing summary; the exit code: 130 if a run was interrupted (or not started by a Ctrl-C), 1 if
+    one failed or diverged in this sweep, else 0: kept diverged runs are results."""
+    statuses = ("done", "skipped", "failed", "diverged", "interrupted", "kept-diverged")
     by = {s: [r for r in results if r.status == s] for s in statuses}
-    log("\nsummary: " + ", ".join(f"{len(v)} {k}" for k, v in by.items()))
+    line = ", ".join(f"{len(by[k])} {k}" for k in statuses[:5])
+    if by["kept-diverged"]:
+        line += f", {len(by['kept-diverged'])} kept diverged"
+    log("\nsummary: " + line)
     for r in by["failed"] + by["diverged"]:
         log(f"  {r.status}: {r.spec.run_id} ({r.detail}); log: {r.log}")
+    for r in by["kept-diverged"]:
+        log(f"  kept diverged: {r.spec.run_id} ({r.detail}); --redo-diverged reruns it")
     started = [r for r in by["interrupted"] if r.detail != "not started"]
     for r in started:
         log(f"  interrupted: {r.spec.run_id}; log: {r.log}")
@@ -809,7 +941,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--trainer",
         default=os.environ.get(TRAINER_ENV_VAR),
-        help=f"trainer command (default: ${TRAINER_ENV_VAR} or `python ppo_continuous.py`)",
+        help=f"trainer command (default: ${TRAINER_ENV_VAR} or this Python on ppo_continuous.py; runs' "
+        "provenance is checked against this Python's packages either way)",
+    )
+    p.add_argument(
+        "--accept-provenance",
+        action="store_true",
+        help="count a complete (or diverged) run as it is even if its provenance (Python, torch, numpy, "
+        "scipy, gymnasium or mujoco version, a dirty tree; not the commit) differs from this environment's",
+    )
+    p.add_argument(
+        "--redo-diverged",
+        action="store_true",
+        help="rerun the runs that diverged (by default a divergence is a result: kept, skipped)",
     )
     return p
 
@@ -846,18 +990,29 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     specs = specs_from_args(args, extra)
     logdir = args.logdir.resolve()
+    # This interpreter: the trainer runs in the sweep's environment, whose provenance here_provenance() is.
     trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
+    rules = Resume(here_provenance(), args.accept_provenance, args.redo_diverged)
+    if rules.here["dirty"]:
+        note("warning: tracked files of this checkout have uncommitted changes: its runs record a dirty "
+             "tree, which a later sweep counts complete only with --accept-provenance")  # fmt: skip
     if args.dry_run:
-        # Each complete run (as a process of its own would run it) and each pack, at the place of its
-        # first run in the grid: with --pack 1, the listing of the sweep before packs.
-        complete = {s for s in specs if is_complete(logdir, s)}
-        packs = make_packs([s for s in specs if s not in complete], args.pack)
+        # Each kept run (as a process of its own would run it) and each pack, at the place of its first
+        # run in the grid: with --pack 1, the listing of the sweep before packs.
+        found = survey(logdir, specs, rules)
+        kept = {s: st.status for s, st in found.states.items() if st.action == "keep"}
+        packs = make_packs(found.todo, args.pack)
         order = {s: i for i, s in enumerate(specs)}
-        for p in sorted([Pack((s,)) for s in complete] + packs, key=lambda p: order[p.specs[0]]):
-            done = p.specs[0] in complete
-            print(("[complete] " if done else "") + shlex.join(trainer + p.trainer_args(logdir)))
-        todo = len(specs) - len(complete)
-        print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes_text(len(packs))})")
+        for p in sorted([Pack((s,)) for s in kept] + packs, key=lambda p: order[p.specs[0]]):
+            status = kept.get(p.specs[0])
+            print((f"[{status}] " if status else "") + shlex.join(trainer + p.trainer_args(logdir)))
+        for line in (found.provenance_line(args.accept_provenance), found.redo_line()):
+            if line:
+                print(line)
+        diverged = len(found.kept("diverged"))
+        complete = f"{len(found.kept('complete'))} complete" + (f", {diverged} diverged" if diverged else "")
+        todo = len(found.todo)
+        print(f"{len(specs)} runs ({complete}, {todo} to run in {processes_text(len(packs))})")
         return 0
     if args.address and args.backend != "ray":
         raise SystemExit("--address is for --backend ray")
@@ -872,7 +1027,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        results = run_all(specs, backend, max(1, jobs), pack=args.pack)
+        results = run_all(specs, backend, max(1, jobs), pack=args.pack, rules=rules)
     finally:
         backend.close()
     return report(results)

@@ -11,6 +11,8 @@ They also share what a run directory says about its run (the trainer writes it):
   (SIGINT or SIGTERM stopped it) or failed (an error stopped it; the summary's `error` says which);
 - `incomplete_reason`, the one definition of "this run is done for this cell": the sweep skips a
   run only when it returns None, and the plots use only such runs (and show diverged ones as such);
+- `provenance_differences`, which part of a run's environment differs from another's: the sweep
+  counts a complete run only when there is none (or with --accept-provenance);
 - the lock: a live trainer holds an flock on its directory's lock file, so that a sweep never moves
   a directory away from under it; the kernel drops the lock when the trainer dies, however it dies.
 """
@@ -238,6 +240,36 @@ def incomplete_reason(summary: dict, expected: dict | None = None) -> str | None
         if not same_setting(summary.get(key), value):
             return f"{key} {summary.get(key)!r}, not {value!r}"
     return None
+
+
+# What makes two environments give other numbers: Python, these packages' versions (envpool's too where
+# a run recorded it, for its backend), and a tree with uncommitted changes (the code that ran is not
+# known). The commit is left out (most commits change no figure), and so is anything else a summary's
+# provenance may hold (the machine's cpu or blas, say).
+PROVENANCE_PACKAGES = ("torch", "numpy", "scipy", "gymnasium", "mujoco")
+
+
+def provenance_differences(recorded, here: dict) -> list[str]:
+    """How a run's provenance (its summary's `provenance`) differs from `here`'s, the environment the
+    trainer would run in now, as `mujoco 3.1.6 (here 2.3.7)`, `dirty tree`, ...; [] when it does not."""
+    if not isinstance(recorded, dict):
+        return ["no provenance recorded"]
+
+    def shown(value):
+        return "not installed" if value is None else str(value)
+
+    out = []
+    if recorded.get("python") != here.get("python"):
+        out.append(f"python {shown(recorded.get('python'))} (here {shown(here.get('python'))})")
+    packages = recorded.get("packages") if isinstance(recorded.get("packages"), dict) else {}
+    for name in PROVENANCE_PACKAGES + tuple(n for n in ("envpool",) if n in packages):
+        if name not in packages:
+            out.append(f"{name} not recorded (here {shown(here['packages'].get(name))})")
+        elif packages[name] != here["packages"].get(name):
+            out.append(f"{name} {shown(packages[name])} (here {shown(here['packages'].get(name))})")
+    if recorded.get("dirty") is True:
+        out.append("dirty tree")
+    return out
 
 
 def lock_run_dir(run_dir) -> int:

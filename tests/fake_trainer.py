@@ -5,10 +5,14 @@ each seed's run directory, and the exit code is 0 only if every seed completed. 
 a list of seeds: FAKE_FAIL_SEEDS="2,3" writes a failed summary (exit 1), as the trainer on an error;
 FAKE_DIVERGE_SEEDS writes a diverged summary (exit 1), as the trainer on a non-finite update;
 FAKE_SIGTERM_SEEDS sends itself SIGTERM, as a scheduler would. FAKE_SLEEP=N sleeps N s first.
+Each summary records `num_seeds` and the provenance the sweep finds here (sweep.here_provenance), with a
+clean tree whatever this checkout's (so that the tests pass on one with changes), FAKE_PROVENANCE's JSON
+merged in (`{"packages": {"mujoco": "3.1.6"}}`, `{"dirty": true}`), or none for FAKE_PROVENANCE=none.
 SIGINT and SIGTERM write an interrupted summary for each seed not yet written
 and exit 128 + the signal, as the real trainer does."""
 
 import argparse
+import json
 import os
 import signal
 import sys
@@ -18,6 +22,7 @@ from pathlib import Path
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 from synthetic_runs import write_run
 
+from sweep import here_provenance
 from variants import lock_run_dir
 
 p = argparse.ArgumentParser()
@@ -35,6 +40,13 @@ seeds = range(a.seed, a.seed + a.num_seeds)
 runs = {s: Path(a.logdir) / (a.exp_name.format(seed=s) if a.num_seeds > 1 else a.exp_name) for s in seeds}
 FIELDS = ["env", "policy", "sigma_init", "k", "d_min", "ent_coef", "total_timesteps"]
 kw = {k: getattr(a, k) for k in FIELDS}
+kw["num_seeds"] = a.num_seeds
+patch = os.environ.get("FAKE_PROVENANCE", "{}")
+if patch != "none":
+    patch = json.loads(patch)
+    here = here_provenance()
+    kw["provenance"] = {**here, "dirty": False, **patch,
+                        "packages": {**here["packages"], **patch.get("packages", {})}}  # fmt: skip
 written = set()  # seeds whose summary is written: an interrupt leaves them as they are
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 import sweep
+import variants
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = f"{sys.executable} {ROOT / 'tests' / 'fake_trainer.py'}"
@@ -185,7 +186,7 @@ def test_ctrl_c_stops_runs_and_they_resume(tmp_path, pack):
     assert "3 done, 0 skipped" in again.stdout
 
 
-def test_a_diverged_and_a_sigterm_killed_trainer_are_reported_and_redone(tmp_path):
+def test_a_diverged_run_is_kept_a_sigterm_killed_one_redone(tmp_path):
     first = _sweep(tmp_path, env={"FAKE_DIVERGE_SEEDS": "1", "FAKE_SIGTERM_SEEDS": "2"})
     assert first.returncode == 130, first.stdout + first.stderr  # interrupted runs: rerun to resume
     assert "0 done, 0 skipped, 0 failed, 2 diverged, 2 interrupted" in first.stdout
@@ -194,8 +195,25 @@ def test_a_diverged_and_a_sigterm_killed_trainer_are_reported_and_redone(tmp_pat
     assert _status(tmp_path, "ToyTarget-v0__gaussian_T256__s1") == "diverged"
     s2 = json.loads((tmp_path / "ToyTarget-v0__gaussian_T256__s2" / "summary.json").read_text())
     assert s2["status"] == "interrupted" and s2["signal"] == "SIGTERM"
+    # A divergence is a result (Table 1's "k of n diverged"): kept where it is, reported, not redone.
     again = _sweep(tmp_path)
-    assert again.returncode == 0 and "4 done, 0 skipped" in again.stdout, again.stdout
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "4 runs: 0 already complete, 2 diverged (kept: --redo-diverged reruns), 2 to run" in again.stdout
+    assert (
+        "2 runs to redo (the old ones go to aside/, never deleted): status 'interrupted': 2" in again.stdout
+    )
+    assert "summary: 2 done, 0 skipped, 0 failed, 0 diverged, 0 interrupted, 2 kept diverged" in again.stdout
+    assert "kept diverged: ToyTarget-v0__gaussian_T256__s1 ({'quantity': 'parameters', 'update': 3" \
+        in again.stdout  # fmt: skip
+    assert _status(tmp_path, "ToyTarget-v0__gaussian_T256__s1") == "diverged"
+    # --redo-diverged reruns them, the diverged runs kept aside.
+    redo = _sweep(tmp_path, "--redo-diverged")
+    assert redo.returncode == 0 and "2 done, 2 skipped, 0 failed" in redo.stdout, redo.stdout + redo.stderr
+    assert "2 runs to redo (the old ones go to aside/, never deleted): diverged (--redo-diverged): 2" \
+        in redo.stdout  # fmt: skip
+    kept = [json.loads((p / "summary.json").read_text()) for p in (tmp_path / "aside").iterdir()]
+    assert sorted((k["seed"], k["status"]) for k in kept) == [(1, "diverged")] * 2 + [(2, "interrupted")] * 2
+    assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
 
 
 SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
@@ -239,6 +257,109 @@ def test_corrupt_or_foreign_summaries_are_rerun_and_kept_aside(tmp_path):
     kept = {p.name.split(".")[0]: p for p in (tmp_path / "aside").iterdir()}
     assert sorted(kept) == sorted([*names, "ToyTarget-v0__tgaussian_T256__s2"])
     assert (kept[names[1]] / "summary.json").read_text() == "[1, 2]"
+
+
+# --------------------------------------------------------------------------- provenance
+
+
+HERE = {**sweep.here_provenance(), "dirty": False}  # as a run from a clean tree records it
+HERE_MUJOCO = HERE["packages"]["mujoco"]
+# A tree with changes (a developer's, before a commit) makes real trainers record a dirty tree, which a
+# resume keeps only with --accept-provenance: the tests that resume real runs pass it there.
+ACCEPT_IF_DIRTY = ["--accept-provenance"] if sweep.here_provenance()["dirty"] else []
+
+
+def test_the_sweep_finds_the_provenance_the_trainer_records(capsys, monkeypatch, tmp_path):
+    """The trainer's own function, in the trainer's Python: the sweep's by default."""
+    import ppo_continuous
+
+    assert sweep.here_provenance() == ppo_continuous.provenance("envpool")
+    assert set(variants.PROVENANCE_PACKAGES) <= set(ppo_continuous.PROVENANCE_PACKAGES)  # it records them
+    monkeypatch.delenv(sweep.TRAINER_ENV_VAR, raising=False)
+    dry = ["table1", "--envs", "ToyTarget-v0", "--seeds", "1", "--logdir", str(tmp_path), "--dry-run"]
+    assert sweep.main(dry) == 0
+    cmd = capsys.readouterr().out.splitlines()[0].split()
+    assert cmd[:2] == [sys.executable, str(ROOT / "ppo_continuous.py")]
+
+
+@pytest.mark.parametrize(
+    "recorded, differences",
+    [
+        (HERE, []),
+        ({**HERE, "commit": "0" * 40, "cpu": "AMD EPYC", "blas": "openblas"}, []),  # none of these counts
+        ({**HERE, "packages": {**HERE["packages"], "mujoco": "3.1.6"}},
+         [f"mujoco 3.1.6 (here {HERE_MUJOCO})"]),
+        ({**HERE, "python": "3.9.0"}, [f"python 3.9.0 (here {HERE['python']})"]),
+        ({**HERE, "dirty": True}, ["dirty tree"]),
+        ({**HERE, "dirty": None}, []),  # an installed copy, no git: unknown, as the trainer has it
+        (None, ["no provenance recorded"]),
+        ({**HERE, "packages": {k: v for k, v in HERE["packages"].items() if k != "torch"}},
+         [f"torch not recorded (here {HERE['packages']['torch']})"]),
+        # envpool only where the run recorded it (its backend)
+        ({**HERE, "packages": {**HERE["packages"], "envpool": "0.0.1"}},
+         [f"envpool 0.0.1 (here {HERE['packages']['envpool'] or 'not installed'})"]),
+        ({**HERE, "packages": {k: v for k, v in HERE["packages"].items() if k != "envpool"}}, []),
+    ],
+)  # fmt: skip
+def test_provenance_differences(recorded, differences):
+    assert variants.provenance_differences(recorded, HERE) == differences
+
+
+def _rewrite_summary(logdir, run_id, **changes):
+    path = Path(logdir) / run_id / "summary.json"
+    summary = json.loads(path.read_text())
+    for key, value in changes.items():
+        if value is None:
+            summary.pop(key, None)
+        else:
+            summary[key] = value
+    path.write_text(json.dumps(summary))
+
+
+def test_a_run_of_another_environment_is_not_complete_without_accept_provenance(tmp_path, capsys):
+    first = _sweep(tmp_path)
+    assert first.returncode == 0 and "4 done" in first.stdout, first.stdout + first.stderr
+    runs = {(m, s): f"ToyTarget-v0__{m}_T256__s{s}" for m in ("gaussian", "tgaussian") for s in (1, 2)}
+    _rewrite_summary(tmp_path, runs["gaussian", 1], provenance={**HERE, "packages": {**HERE["packages"],
+                     "mujoco": "3.1.6"}})  # fmt: skip
+    _rewrite_summary(tmp_path, runs["gaussian", 2], provenance=None)  # a run older than the field
+    _rewrite_summary(tmp_path, runs["tgaussian", 1], provenance={**HERE, "dirty": True})
+    _rewrite_summary(tmp_path, runs["tgaussian", 2], provenance={**HERE, "commit": "0" * 40, "cpu": "x"})
+    dry = ["table1", "--envs", "ToyTarget-v0", "--policies", "gaussian,tgaussian", "--seeds", "1-2",
+           "--total-timesteps", "256", "--pack", "1", "--logdir", str(tmp_path), "--trainer", FAKE,
+           "--dry-run"]  # fmt: skip
+    differ = (f"3 complete runs differ in provenance: mujoco 3.1.6 (here {HERE_MUJOCO}): 1; dirty tree: 1; "
+              "no provenance recorded: 1")  # in the grid's order: seed 1 of both methods first  # fmt: skip
+    assert sweep.main(dry) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-3:] == [
+        f"{differ}; rerun them, or pass --accept-provenance",
+        "3 runs to redo (the old ones go to aside/, never deleted): provenance differs: 3",
+        "4 runs (1 complete, 3 to run in 3 trainer processes)",
+    ]
+    assert [line.startswith("[complete] ") for line in lines[:4]] == [False, False, False, True]
+    assert sweep.main([*dry, "--accept-provenance"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-2:] == [f"{differ}; counted as they are (--accept-provenance)",
+                          "4 runs (4 complete, 0 to run in 0 trainer processes)"]  # fmt: skip
+    assert "0 done, 4 skipped" in _sweep(tmp_path, "--accept-provenance").stdout
+    # Without it, they are rerun, saying why, and the old ones are kept aside.
+    second = _sweep(tmp_path)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert f"{differ}; rerun them, or pass --accept-provenance" in second.stdout
+    assert "3 done, 1 skipped, 0 failed" in second.stdout
+    kept = sorted(p.name.split(".")[0] for p in (tmp_path / "aside").iterdir())
+    assert kept == sorted(runs[k] for k in [("gaussian", 1), ("gaussian", 2), ("tgaussian", 1)])
+    assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
+    # A diverged run is kept only with this environment's provenance, too.
+    _rewrite_summary(tmp_path, runs["gaussian", 1], status="diverged", provenance={**HERE, "dirty": True})
+    spec = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
+    rules = sweep.Resume(HERE)
+    assert sweep.run_state(tmp_path, spec, rules).reason == "provenance differs: dirty tree"
+    assert (
+        sweep.run_state(tmp_path, spec, dataclasses.replace(rules, accept_provenance=True)).status
+        == "diverged"
+    )
 
 
 def test_an_unwritable_logdir_fails_each_run_and_still_reports(tmp_path):
@@ -397,25 +518,39 @@ def test_a_packed_sweep_fails_and_resumes_per_seed(tmp_path, capsys):
     assert "--seed 1 --num-seeds 5" in log.read_text()
     statuses = [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in range(1, 6)]
     assert statuses == ["complete", "failed", "failed", "complete", "diverged"]
-    # The dry run lists the complete runs and the two processes in the grid's order.
+    # The dry run lists the kept runs (the diverged one too) and the process of 2-3, in the grid's order;
+    # with --redo-diverged, seed 5 is a process of its own, with the command of a run without packs.
     dry = ["table1", "--envs", "ToyTarget-v0", "--total-timesteps", "256", *grid, "--logdir", str(tmp_path)]
     assert sweep.main([*dry, "--trainer", FAKE, "--pack", "5", "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [line.startswith("[complete] ") for line in lines[:-1]] == [True, False, True, False]
+    assert [line.split()[0] for line in lines[:4]] == [
+        "[complete]",
+        sys.executable,
+        "[complete]",
+        "[diverged]",
+    ]
     assert "--seed 2 --num-seeds 2 " in lines[1] and "--exp-name 'ToyTarget-v0__gaussian_T256__s{seed}'" \
         in lines[1]  # fmt: skip
+    assert lines[4:] == ["2 runs to redo (the old ones go to aside/, never deleted): status 'failed': 2",
+                         "5 runs (2 complete, 1 diverged, 2 to run in 1 trainer process)"]  # fmt: skip
+    assert sweep.main([*dry, "--trainer", FAKE, "--pack", "5", "--dry-run", "--redo-diverged"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
     assert "--seed 5 --total-timesteps" in lines[3] and "--num-seeds" not in lines[3]
     assert "--exp-name ToyTarget-v0__gaussian_T256__s5" in lines[3]
     assert lines[-1] == "5 runs (2 complete, 3 to run in 2 trainer processes)"
     second = _sweep(tmp_path, *grid, pack=5)
     assert second.returncode == 0, second.stdout + second.stderr
-    assert "5 runs: 2 already complete, 3 to run with 2 workers (2 trainer processes of up to 5 seeds)\n" \
-        in second.stdout  # fmt: skip
-    assert "3 done, 2 skipped, 0 failed" in second.stdout
+    assert "5 runs: 2 already complete, 1 diverged (kept: --redo-diverged reruns), 2 to run with 2 workers " \
+        "(1 trainer process of up to 5 seeds)\n" in second.stdout  # fmt: skip
+    assert "2 done, 2 skipped, 0 failed, 0 diverged, 0 interrupted, 1 kept diverged" in second.stdout
     assert {p.name for p in (tmp_path / "logs").iterdir()} == {
-        f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in ("1-5", "2-3", "5")}  # fmt: skip
+        f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in ("1-5", "2-3")}  # fmt: skip
     kept = (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2-3.log").read_text()
     assert "--- the previous ToyTarget-v0__gaussian_T256__s3 is kept as" in kept
+    assert sorted(p.name.split(".")[0][-2:] for p in (tmp_path / "aside").iterdir()) == ["s2", "s3"]
+    third = _sweep(tmp_path, *grid, "--redo-diverged", pack=5)
+    assert third.returncode == 0 and "1 done, 4 skipped" in third.stdout, third.stdout + third.stderr
+    assert "--num-seeds" not in (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s5.log").read_text()
     assert sorted(p.name.split(".")[0][-2:] for p in (tmp_path / "aside").iterdir()) == ["s2", "s3", "s5"]
     assert "0 done, 5 skipped" in _sweep(tmp_path, *grid, pack=5).stdout
 
@@ -447,8 +582,12 @@ def test_real_trainer_run_on_toy_task_then_table(tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["global_step"] >= 512
     assert (run_dir / "episodes.csv").exists() and (run_dir / "updates.csv").exists()
+    # The trainer records the provenance that the sweep finds here.
+    dirty = sweep.here_provenance()["dirty"]
+    assert variants.provenance_differences(summary["provenance"], HERE) == (["dirty tree"] if dirty else [])
+    cmd[cmd.index("--") : cmd.index("--")] = ACCEPT_IF_DIRTY
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
-    assert "0 done, 1 skipped" in again.stdout
+    assert "0 done, 1 skipped" in again.stdout, again.stdout + again.stderr
     from plots import data
 
     runs, incomplete = data.load_runs([tmp_path])
@@ -509,6 +648,7 @@ def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, 
         json.dumps({"status": "interrupted", "total_timesteps": 512})
     )
     grid[1] = "ToyTarget-v0"
+    grid += ACCEPT_IF_DIRTY
     second = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, *TINY)
     assert second.returncode == 0, second.stdout + second.stderr
     assert "1 done, 1 skipped, 0 failed" in second.stdout
