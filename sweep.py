@@ -705,8 +705,9 @@ class RayBackend:
         except self.ray.exceptions.TaskCancelledError:  # cancelled before a node started it
             return not_started(self.logdir, pack)
         except self.ray.exceptions.RayError as e:  # the task itself failed: a worker or node died
-            detail = f"ray task failed: {type(e).__name__}"
-            return [Result(s, "failed", log, time.time() - t0, detail) for s in pack.specs]
+            return after_lost_task(
+                self.logdir, pack, log, time.time() - t0, f"ray task failed: {type(e).__name__}"
+            )
         finally:
             with self._lock:
                 self._refs.discard(ref)
@@ -744,6 +745,26 @@ class RayBackend:
 
     def close(self) -> None:
         self.ray.shutdown()  # stops the instance it started; only disconnects from a cluster
+
+
+def after_lost_task(logdir: Path, pack: Pack, log: Path, seconds: float, error: str) -> list[Result]:
+    """The pack's results when its task failed without returning them (its worker or node died): each
+    seed as its summary says, as for a packed process (LocalBackend._result): a seed that completed, or
+    diverged, before the loss is that; only the others failed, with `error`."""
+    results = []
+    for spec in pack.specs:
+        try:
+            summary = read_summary(run_dir(logdir, spec))
+            found = incomplete_reason(summary, spec.settings())
+        except BadSummary as e:
+            summary, found = {}, str(e)
+        if found is None:
+            results.append(Result(spec, "done", log, seconds))
+        elif summary.get("status") == "diverged":
+            results.append(Result(spec, "diverged", log, seconds, f"{error}, {summary.get('diverged')}"))
+        else:
+            results.append(Result(spec, "failed", log, seconds, f"{error}; the seed's run: {found}"))
+    return results
 
 
 def hms(seconds: float) -> str:

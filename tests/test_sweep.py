@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -604,6 +605,43 @@ def test_ray_backend_without_ray_names_the_extra(monkeypatch, tmp_path):
     with pytest.raises(SystemExit, match=r'pip install -e "\.\[ray\]"'):
         sweep.main(args)
     assert not any(tmp_path.iterdir())  # nothing was started
+
+
+def test_a_lost_ray_task_fails_only_the_seeds_not_finished(tmp_path):
+    """A Ray error for a pack (its worker died): the seeds whose summaries are complete are done, a diverged
+    one is diverged; only the others failed. Through RayBackend.run, with a stand-in for ray."""
+    from synthetic_runs import write_run
+
+    specs = [dataclasses.replace(SPEC, seed=s) for s in (1, 2, 3, 4, 5)]
+    for s, status in [(1, "complete"), (2, "diverged"), (3, "interrupted")]:
+        write_run(tmp_path / specs[s - 1].run_id, "ToyTarget-v0", "gaussian", s, total_timesteps=256,
+                  status=status, diverged={"update": 3} if status == "diverged" else None)  # fmt: skip
+    write_run(tmp_path / specs[4].run_id, "ToyTarget-v0", "gaussian", 5, total_timesteps=256, sigma_init=0.3)
+
+    class RayError(Exception):
+        pass
+
+    def get(ref):
+        raise RayError("the worker died")
+
+    fake_ray = types.SimpleNamespace(
+        get=get, exceptions=types.SimpleNamespace(RayError=RayError, TaskCancelledError=KeyboardInterrupt)
+    )
+    backend = object.__new__(sweep.RayBackend)  # without ray.init
+    backend.ray, backend.logdir, backend.trainer = fake_ray, tmp_path, FAKE.split()
+    backend.stopping, backend._refs, backend._lock = threading.Event(), set(), threading.Lock()
+    backend._task = types.SimpleNamespace(remote=lambda *args: "ref")
+    results = backend.run(sweep.Pack(tuple(specs)))
+    assert [(r.spec.seed, r.status) for r in results] == [
+        (1, "done"), (2, "diverged"), (3, "failed"), (4, "failed"), (5, "failed")]  # fmt: skip
+    details = [r.detail for r in results]
+    assert details[0] == "" and details[1] == "ray task failed: RayError, {'update': 3}"
+    assert details[2] == "ray task failed: RayError; the seed's run: status 'interrupted'"
+    assert details[3] == "ray task failed: RayError; the seed's run: no summary.json"
+    assert (
+        details[4] == "ray task failed: RayError; the seed's run: sigma_init 0.3, not 0.5"
+    )  # another cell's
+    assert all(r.log == sweep.log_path(tmp_path, sweep.Pack(tuple(specs))) for r in results)
 
 
 @pytest.fixture(scope="module")
