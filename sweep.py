@@ -29,6 +29,7 @@ import os
 import re
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 import threading
@@ -478,7 +479,7 @@ _PR_SET_PDEATHSIG = 1
 class Result:
     spec: RunSpec
     # done | skipped (complete before) | failed | diverged | interrupted | kept-diverged (diverged before:
-    # final unless --redo-diverged)
+    # final unless --redo-diverged) | postponed (not started: --time-limit)
     status: str
     log: Path
     seconds: float = 0.0
@@ -804,11 +805,82 @@ def processes_text(n: int) -> str:
     return f"{n} trainer process{'' if n == 1 else 'es'}"
 
 
+# --------------------------------------------------------------------------- --time-limit
+
+GUESS_US_PER_SEED_STEP = 500.0  # an env with no complete run yet: a pack of n seeds x T steps, n*T*500 us
+START_SECONDS = 30.0  # a process's start-up and final evaluation, which a summary's seconds leave out
+MARGIN = 1.2  # over the median: the heads differ by up to ~1.25x in speed, and this machine is noisy
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in `90m`, `2h30m`, `3600s`, `1.5h` or plain seconds (`3600`)."""
+    number = r"(\d+(?:\.\d*)?|\.\d+)"
+    m = re.fullmatch(rf"{number}|(?:{number}h)?(?:{number}m)?(?:{number}s)?", text.strip())
+    if not m or not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: write e.g. 90m, 2h30m, 3600s or 3600 (seconds)")
+    plain, h, mins, secs = m.groups()
+    seconds = float(plain) if plain else 3600 * float(h or 0) + 60 * float(mins or 0) + float(secs or 0)
+    if seconds <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a time limit must be more than 0 s")
+    return seconds
+
+
+class PackTimes:
+    """Estimates of a pack's wall time, per env: the median over that env's records of the process's wall
+    seconds per step, times the pack's steps, times MARGIN. A record is (pack size n, seconds per step):
+    each run of this sweep that is done, from its process's wall time; until this sweep has one for the
+    env, each complete run in the logdir, from its summary's training seconds (rollout + update; the
+    env's steps are part of the rollout's) over its global_step, plus START_SECONDS, with n its
+    `num_seeds` (the sweep's --pack where the summary predates it). A record of n seeds gives a pack of
+    m: no less than its time (a smaller pack takes no longer), m/n times it for m > n (one process
+    of m seeds is faster than m/n of n). No record: GUESS_US_PER_SEED_STEP for each seed's step."""
+
+    def __init__(self, logdir: Path, pack: int):
+        self._logdir: dict[str, list[tuple[int, float]]] = {}
+        self._sweep: dict[str, list[tuple[int, float]]] = {}
+        self._lock = threading.Lock()
+        for path in sorted(logdir.glob("*/summary.json")):
+            try:
+                summary = read_summary(path.parent)
+            except BadSummary:
+                continue
+            seconds, steps = summary.get("seconds"), summary.get("global_step")
+            if incomplete_reason(summary) or not isinstance(seconds, dict):
+                continue
+            try:
+                wall = float(seconds["rollout"]) + float(seconds["update"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            n = summary.get("num_seeds", pack)
+            if wall > 0 and isinstance(n, int) and n >= 1:
+                self._logdir.setdefault(summary["env"], []).append((n, wall / steps))
+
+    def learn(self, pack: Pack, results: list[Result]) -> None:
+        """A pack of this sweep has ended: its seeds that are done give its wall time."""
+        seconds = max([r.seconds for r in results if r.status == "done"], default=0.0)
+        if seconds > 0:
+            with self._lock:
+                steps = pack.specs[0].total_timesteps
+                self._sweep.setdefault(pack.specs[0].env, []).append((len(pack.specs), seconds / steps))
+
+    def seconds(self, pack: Pack) -> float:
+        env, m, steps = pack.specs[0].env, len(pack.specs), pack.specs[0].total_timesteps
+        with self._lock:
+            records, start = self._sweep.get(env), 0.0
+            if not records:
+                records, start = self._logdir.get(env), START_SECONDS
+        if not records:
+            return m * steps * GUESS_US_PER_SEED_STEP * 1e-6 * MARGIN + START_SECONDS
+        per_step = statistics.median(s * max(1.0, m / n) for n, s in records)
+        return per_step * steps * MARGIN + start
+
+
 def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic, pack: int = 1,
-            rules: Resume = Resume()) -> list[Result]:  # fmt: skip
+            rules: Resume = Resume(), time_limit: float | None = None) -> list[Result]:  # fmt: skip
     """The specs whose runs `rules` does not keep (run_state), in packs of up to `pack` seeds (make_packs),
     on `workers` threads that each hand one pack at a time to the backend; a KeyboardInterrupt stops them
-    all."""
+    all. With `time_limit` (seconds from now, on `clock`), a pack whose estimate (PackTimes) says it
+    cannot end in the time left is not started (a "postponed" result a seed); a running one goes on."""
     start = clock()
     found = survey(backend.logdir, specs, rules)
     results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in found.kept("complete")]
@@ -826,11 +898,26 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
     for line in (found.provenance_line(rules.accept_provenance), found.redo_line()):
         if line:
             log(line)
+    deadline = None if time_limit is None else start + time_limit
+    times = PackTimes(backend.logdir, pack) if deadline is not None else None
+
+    def run_if_it_fits(p: Pack) -> list[Result]:
+        if deadline is not None:
+            need, left_s = times.seconds(p), deadline - clock()
+            if need > left_s:
+                detail = f"~{hms(need)} needed, {hms(max(0.0, left_s))} left"
+                return [Result(s, "postponed", log_path(backend.logdir, p), detail=detail) for s in p.specs]
+        out = backend.run(p)
+        if times is not None:
+            times.learn(p, out)
+        return out
+
     pool = cf.ThreadPoolExecutor(max_workers=workers)
-    futures = {pool.submit(backend.run, p): p for p in packs}
+    futures = {pool.submit(run_if_it_fits, p): p for p in packs}
     pending = set(futures)
     left = dict.fromkeys(todo)  # the runs not yet finished, in order
     running = dict.fromkeys(packs)  # the packs not yet finished: the pool runs the first `workers`
+    postponed = []  # not logged one by one: a time limit can leave most of a grid
     try:
         while pending:
             # A timeout keeps the main thread able to take KeyboardInterrupt.
@@ -842,6 +929,12 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
                 for r in pack_results:  # all of them have finished: none is left for the ETA
                     left.pop(r.spec, None)
                 for r in pack_results:
+                    if r.status == "postponed":
+                        if not postponed:
+                            log(f"time limit: not starting {futures[fut].name} ({r.detail}), nor any pack "
+                                "estimated not to end in time; the packs running finish")  # fmt: skip
+                        postponed.append(r)
+                        continue
                     results.append(r)
                     elapsed = clock() - start
                     log(progress_line(r, results, len(specs), list(left), workers, elapsed, in_flight))
@@ -856,13 +949,14 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
         for fut in pending:
             results += not_started(backend.logdir, futures[fut]) if fut.cancelled() else fut.result()
     pool.shutdown(wait=True)
-    return results
+    return results + postponed
 
 
 def report(results: list[Result], log=print) -> int:
     """The closing summary; the exit code: 130 if a run was interrupted (or not started by a Ctrl-C), 1 if
-    one failed or diverged in this sweep, else 0: kept diverged runs are results."""
-    statuses = ("done", "skipped", "failed", "diverged", "interrupted", "kept-diverged")
+    one failed or diverged in this sweep, else 0: kept diverged runs are results, and packs a time limit
+    left unstarted are for the next sweep."""
+    statuses = ("done", "skipped", "failed", "diverged", "interrupted", "kept-diverged", "postponed")
     by = {s: [r for r in results if r.status == s] for s in statuses}
     line = ", ".join(f"{len(by[k])} {k}" for k in statuses[:5])
     if by["kept-diverged"]:
@@ -875,6 +969,11 @@ def report(results: list[Result], log=print) -> int:
     started = [r for r in by["interrupted"] if r.detail != "not started"]
     for r in started:
         log(f"  interrupted: {r.spec.run_id}; log: {r.log}")
+    if by["postponed"]:
+        packs = len({r.log for r in by["postponed"]})  # a pack's seeds share its log
+        runs = len(by["postponed"])
+        log(f"time limit: {packs} pack{'s' * (packs > 1)} ({runs} run{'s' * (runs > 1)}) not started; "
+            "rerun to continue")  # fmt: skip
     if by["interrupted"]:
         log("rerun the same command to resume: complete runs are skipped")
         return 130
@@ -976,6 +1075,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="rerun the runs that diverged (by default a divergence is a result: kept, skipped)",
     )
+    p.add_argument(
+        "--time-limit",
+        type=parse_duration,
+        metavar="DURATION",
+        help="start no pack that is estimated not to end within DURATION of the sweep's start (90m, "
+        "2h30m, 3600s, 3600); the packs running finish. Estimate: the median wall seconds per step of "
+        "the env's runs done in this sweep, else of its complete runs in the logdir (their summaries' "
+        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}; with neither, "
+        f"{GUESS_US_PER_SEED_STEP:g} us per step of each seed, +{START_SECONDS:g} s",
+    )
     return p
 
 
@@ -1048,7 +1157,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        results = run_all(specs, backend, max(1, jobs), pack=args.pack, rules=rules)
+        results = run_all(
+            specs, backend, max(1, jobs), pack=args.pack, rules=rules, time_limit=args.time_limit
+        )
     finally:
         backend.close()
     return report(results)

@@ -453,6 +453,21 @@ def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
             sweep.main([*base, "--dry-run", "--", *extra])
 
 
+# --------------------------------------------------------------------------- --time-limit
+
+
+def test_a_time_limit_that_no_pack_fits_starts_none_and_says_so(tmp_path):
+    """No run of the env yet: a pack of 2 is estimated at 30 s and more, which 1 s cannot hold."""
+    out = _sweep(tmp_path, "--time-limit", "1s", pack=2)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "time limit: 2 packs (4 runs) not started; rerun to continue" in out.stdout
+    assert "summary: 0 done, 0 skipped" in out.stdout
+    assert not (tmp_path / "logs").exists()
+    out = _sweep(tmp_path, "--time-limit", "1h", pack=2)
+    assert out.returncode == 0 and "4 done" in out.stdout and "time limit" not in out.stdout, out.stdout
+    assert sweep.build_parser().parse_args(["table1", "--time-limit", "2h30m"]).time_limit == 9000
+
+
 # --------------------------------------------------------------------------- packs
 
 

@@ -1,8 +1,10 @@
 """The sweep's progress line: runs done / total, elapsed time, the time left from the done runs' steps/s."""
 
+import argparse
 import threading
 from pathlib import Path
 
+import pytest
 from synthetic_runs import write_run
 
 import sweep
@@ -103,3 +105,103 @@ def test_packed_runs_count_and_time_per_seed(tmp_path):
         f"[4/5] done: {spec(4).run_id} (20s) | elapsed 00:00:40 | ETA ~00:00:00",
         f"[5/5] failed: {spec(5).run_id} (20s) exit code 1 | elapsed 00:00:40 | ETA ~00:00:00",
     ]
+
+
+# --------------------------------------------------------------------------- --time-limit
+
+
+def test_durations_parse_with_their_units():
+    cases = {"90m": 5400, "2h30m": 9000, "3600s": 3600, "3600": 3600, "1.5h": 5400, "1h0m30s": 3630}
+    assert {text: sweep.parse_duration(text) for text in cases} == cases
+    for bad in ["", "2x", "h", "30m2h", "-5", "0", "0m"]:
+        with pytest.raises(argparse.ArgumentTypeError, match="write e.g. 90m|more than 0 s"):
+            sweep.parse_duration(bad)
+
+
+class ClockBackend:
+    """Each pack takes `seconds` on a fake clock, one pack at a time (one worker), and completes."""
+
+    def __init__(self, logdir, seconds):
+        self.logdir, self.seconds, self.now, self.started = logdir, seconds, 0.0, []
+
+    def clock(self):
+        return self.now
+
+    def run(self, pack):
+        self.started.append(pack.name)
+        self.now += self.seconds
+        return [sweep.Result(s, "done", sweep.log_path(self.logdir, pack), self.seconds) for s in pack.specs]
+
+
+def history(logdir, seed, **extra):
+    """A complete run of 1000 steps whose training took 6 s of rollouts (3 s of env steps in them) and 4 s
+    of updates: 0.01 s a step."""
+    seconds = {"rollout": 6.0, "env": 3.0, "update": 4.0}
+    write_run(logdir / spec(seed).run_id, "ToyTarget-v0", "gaussian", seed, total_timesteps=1000,
+              seconds=seconds, **extra)  # fmt: skip
+
+
+def test_a_time_limit_starts_only_the_packs_estimated_to_end_in_time(tmp_path):
+    """Seeds 1-2 are complete, trained as a pack of 2 in 0.01 s a step: the first pack of 2 is estimated at
+    0.01 s x 1000 steps x 1.2 + 30 s start-up = 42 s and starts; it takes 40 s, from which the next is
+    estimated at 48 s (this sweep's wall time, start-up included), which fits in the 60 s left; the third
+    does not fit in the 20 s left and is not started, and the report says so."""
+    history(tmp_path, 1, num_seeds=2)
+    history(tmp_path, 2, num_seeds=2)
+    backend = ClockBackend(tmp_path, 40.0)
+    lines = []
+    specs = [spec(s) for s in range(1, 9)]
+    results = sweep.run_all(specs, backend, 1, log=lines.append, clock=backend.clock, pack=2, time_limit=100)
+    assert backend.started == [f"{spec(1).name_pattern.format(seed=f'{a}-{a + 1}')}" for a in (3, 5)]
+    assert sorted((r.spec.seed, r.status) for r in results) == [
+        (1, "skipped"), (2, "skipped"), (3, "done"), (4, "done"), (5, "done"), (6, "done"),
+        (7, "postponed"), (8, "postponed")]  # fmt: skip
+    pack = spec(1).name_pattern.format(seed="7-8")
+    assert f"time limit: not starting {pack} (~00:00:48 needed, 00:00:20 left), nor any pack estimated " \
+        "not to end in time; the packs running finish" in lines  # fmt: skip
+    assert not any("postponed" in line for line in lines)  # no progress line for a pack not started
+    out = []
+    assert sweep.report(results, out.append) == 0
+    assert "time limit: 1 pack (2 runs) not started; rerun to continue" in out
+    assert out[0] == "\nsummary: 4 done, 2 skipped, 0 failed, 0 diverged, 0 interrupted"
+
+
+def test_a_running_pack_is_not_stopped_by_the_time_limit(tmp_path):
+    history(tmp_path, 1, num_seeds=1)  # 0.01 s a step: a pack of 1 is estimated at 42 s
+    backend = ClockBackend(tmp_path, 500.0)  # but takes 500 s: it ends long after the limit, done
+    specs = [spec(s) for s in (1, 2, 3)]
+    results = sweep.run_all(
+        specs, backend, 1, log=lambda *_: None, clock=backend.clock, pack=1, time_limit=50
+    )
+    assert [(r.spec.seed, r.status) for r in results] == [(1, "skipped"), (2, "done"), (3, "postponed")]
+
+
+def test_pack_time_estimates(tmp_path):
+    def pack(n, steps=1000):
+        return sweep.Pack(tuple(spec(s, steps) for s in range(1, n + 1)))
+
+    # No run of the env yet: 500 us per step of each seed, + the margin and the start-up.
+    assert sweep.PackTimes(tmp_path, 5).seconds(pack(2)) == pytest.approx(2 * 1000 * 500e-6 * 1.2 + 30)
+    # A summary without num_seeds was a pack of the sweep's --pack (here 4): a pack of 2 takes no longer,
+    # one of 8 twice as long; a budget twice as long, twice the training time.
+    history(tmp_path, 1)
+    times = sweep.PackTimes(tmp_path, 4)
+    assert times.seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
+    assert times.seconds(pack(8)) == pytest.approx(20 * 1.2 + 30)
+    assert times.seconds(pack(2, 2000)) == pytest.approx(20 * 1.2 + 30)
+    # Another env's runs say nothing of this one's; incomplete runs, or ones without seconds, nothing.
+    other = sweep.Pack((sweep.RunSpec("Hopper-v4", "gaussian", 1, 0.5, 2.0, 0.01, 1000),))
+    assert times.seconds(other) == pytest.approx(1000 * 500e-6 * 1.2 + 30)
+    write_run(tmp_path / "x", "ToyTarget-v0", "gaussian", 5, total_timesteps=1000, status="failed",
+              seconds={"rollout": 1e6, "env": 0, "update": 0})  # fmt: skip
+    write_run(tmp_path / "y", "ToyTarget-v0", "gaussian", 6, total_timesteps=1000)
+    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
+    # The median of the records: one slow run among three moves it little.
+    history(tmp_path, 2, num_seeds=4)
+    write_run(tmp_path / "z", "ToyTarget-v0", "gaussian", 7, total_timesteps=1000, num_seeds=4,
+              seconds={"rollout": 100.0, "env": 0.0, "update": 0.0})  # fmt: skip
+    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
+    # A pack of this sweep that is done: its wall time, start-up included, replaces the logdir's figures.
+    times.learn(pack(2), [sweep.Result(s, "done", Path("log"), 50.0) for s in pack(2).specs])
+    assert times.seconds(pack(2)) == pytest.approx(50 * 1.2)
+    assert times.seconds(pack(4)) == pytest.approx(100 * 1.2)
