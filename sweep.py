@@ -983,18 +983,26 @@ def report(results: list[Result], log=print) -> int:
 # --------------------------------------------------------------------------- CLI
 
 
-def parse_list(text: str, cast=str) -> list:
-    """Comma-separated values; integers also take ranges, `1-5,8`."""
+def parse_list(text: str, cast=str, option: str = "") -> list:
+    """Comma-separated values; integers also take ranges, `1-5,8`. SystemExit, naming `option`, for a
+    value that is not of its type and for a range that goes down (`5-1`)."""
     out = []
     for part in text.split(","):
         part = part.strip()
         if not part:
             continue
-        if cast is int and "-" in part[1:]:
-            lo, hi = part.split("-", 1)
-            out.extend(range(int(lo), int(hi) + 1))
-        else:
-            out.append(cast(part))
+        try:
+            if cast is int and "-" in part[1:]:
+                cut = part.index("-", 1)  # after a first character that may be a minus
+                lo, hi = int(part[:cut]), int(part[cut + 1 :])
+                if hi < lo:
+                    raise SystemExit(f"{option} {part}: a range goes up, {lo}-{hi} is empty: write {hi}-{lo}")
+                out.extend(range(lo, hi + 1))
+            else:
+                out.append(cast(part))
+        except ValueError:
+            kind = {int: "an integer (e.g. 1-3 or 1,4,7)", float: "a number (e.g. 0.5,1)"}[cast]
+            raise SystemExit(f"{option} {text!r}: {part!r} is not {kind}") from None
     return out
 
 
@@ -1088,6 +1096,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def refuse_sweep_options(extra: list[str], parser: argparse.ArgumentParser) -> None:
+    """SystemExit for an option of the sweep's own after `--` (`-- --dry-run`), where it would go to every
+    trainer instead (and into the run names), and not do what it says."""
+    short = {o for o in parser._option_string_actions if not o.startswith("--")}
+    for arg in extra:
+        flag = arg.partition("=")[0]
+        if flag in parser._option_string_actions or (not arg.startswith("--") and arg[:2] in short):
+            raise SystemExit(
+                f"{arg} after `--` is an option of the sweep, not of the trainer: put it before `--` "
+                "(what comes after `--` goes to every trainer call)"
+            )
+
+
 def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -> list[RunSpec]:
     preset = PRESETS[args.preset]
     if args.policies:
@@ -1097,10 +1118,11 @@ def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -
             raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
         preset = replace(preset, methods=methods)
     if args.seeds:
-        preset = replace(preset, seeds=parse_list(args.seeds, int))
+        preset = replace(preset, seeds=parse_list(args.seeds, int, "--seeds"))
     for option, grid in (("sigma_inits", "sigma_inits"), ("ks", "ks"), ("d_mins", "d_mins")):
         if getattr(args, option):
-            preset = replace(preset, **{grid: parse_list(getattr(args, option), float)})
+            flag = "--" + option.replace("_", "-")
+            preset = replace(preset, **{grid: parse_list(getattr(args, option), float, flag)})
     passthrough_names(list(extra))  # refuses what it cannot name, before any run starts
     envs = parse_list(args.envs) if args.envs else preset.tasks(log)
     return expand(preset, envs, args.total_timesteps, tuple(extra))
@@ -1117,7 +1139,9 @@ def main(argv: list[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1 :]
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    refuse_sweep_options(extra, parser)
+    args = parser.parse_args(argv)
     specs = specs_from_args(args, extra)
     logdir = args.logdir.resolve()
     # This interpreter: the trainer runs in the sweep's environment, whose provenance here_provenance() is.

@@ -453,6 +453,49 @@ def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
             sweep.main([*base, "--dry-run", "--", *extra])
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--seeds", "5-1"], "--seeds 5-1: a range goes up, 5-1 is empty: write 1-5"),
+        (["--seeds", "1-3,x"], "--seeds '1-3,x': 'x' is not an integer (e.g. 1-3 or 1,4,7)"),
+        (["--ks", "1,two"], "--ks '1,two': 'two' is not a number"),
+    ],
+)
+def test_bad_grid_values_are_one_line_errors(tmp_path, args, message):
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        sweep.main(["table1", "--envs", "ToyTarget-v0", "--logdir", str(tmp_path), "--dry-run", *args])
+    assert sweep.parse_list("-2-1,4", int) == [-2, -1, 0, 1, 4]  # a range may start below 0
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [["--dry-run"], ["--pack", "2"], ["-j", "2"], ["-j2"], ["--jobs=2"], ["--backend", "ray"],
+     ["--num-steps", "128", "--time-limit", "1h"], ["--accept-provenance"], ["--redo-diverged"],
+     ["--seeds", "1"]],
+)  # fmt: skip
+def test_sweep_options_after_the_double_dash_are_refused(tmp_path, extra):
+    base = ["table1", "--envs", "ToyTarget-v0", "--seeds", "1", "--logdir", str(tmp_path)]
+    with pytest.raises(
+        SystemExit, match=r"is an option of the sweep, not of the trainer: put it before `--`"
+    ):
+        sweep.main([*base, "--", *extra])
+    assert not any(tmp_path.iterdir())
+
+
+def test_run_sweep_sh_dry_run_after_the_double_dash_starts_nothing(tmp_path):
+    out = subprocess.run(
+        ["bash", str(ROOT / "run_sweep.sh"), "table1", "--envs", "ToyTarget-v0", "--logdir", str(tmp_path),
+         "--", "--dry-run"],
+        env=dict(os.environ, PYTHON=sys.executable, TGPPO_TRAINER=FAKE), capture_output=True, text=True,
+        check=False,
+    )  # fmt: skip
+    assert out.returncode == 1 and not any(tmp_path.iterdir()), out.stdout + out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        "--dry-run after `--` is an option of the sweep, not of the trainer: put it before `--` "
+        "(what comes after `--` goes to every trainer call)"
+    )
+
+
 # --------------------------------------------------------------------------- --time-limit
 
 
