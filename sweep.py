@@ -1024,7 +1024,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run_sweep.sh",
         description="Run a preset grid of ppo_continuous.py trainings, resumably. "
-        "Arguments after `--` are passed to every trainer call.",
+        "Arguments after `--` are passed to every trainer call. Exit code: 130 if a run was interrupted, "
+        "1 if one failed or diverged in this sweep, else 0 (also when --time-limit left packs unstarted).",
     )
     p.add_argument("preset", choices=sorted(PRESETS))
     p.add_argument(
