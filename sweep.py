@@ -7,8 +7,9 @@
     bash run_sweep.sh table1 --pack 1 -j 2     # one trainer process per seed
 
 Each run (one seed) has its own directory LOGDIR/<env>__<variant>__s<seed>, named only
-by its settings, so rerunning a sweep skips what is complete and redoes anything else
-(variants.incomplete_reason), keeping the old directory in LOGDIR/aside/. One trainer
+by its settings, so rerunning a sweep skips what is complete, or diverged (a result; unless
+--redo-diverged), with its settings and this environment's provenance (unless --accept-provenance),
+and redoes anything else (run_state), keeping the old directory in LOGDIR/aside/. One trainer
 process trains up to --pack consecutive seeds of a cell (`--seed 1 --num-seeds 5`), still
 one directory and one result per seed; --pack 1 gives every run a process of its own.
 Arguments after `--` go to every trainer call and into the run names. The trainers run
@@ -28,10 +29,12 @@ import os
 import re
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -45,7 +48,9 @@ from variants import (
     K,
     incomplete_reason,
     lock_run_dir,
+    provenance_differences,
     read_summary,
+    same_setting,
     variant_name,
 )
 
@@ -319,6 +324,115 @@ def is_complete(logdir: Path, spec: RunSpec) -> bool:
     return why_incomplete(logdir, spec) is None
 
 
+@functools.cache
+def here_provenance() -> dict:
+    """The provenance a run trained now records: the trainer's own function, run in this Python, which
+    is the trainer's (the default trainer is this interpreter, sys.executable, on this checkout's
+    ppo_continuous.py); with envpool's version, which counts only for the runs that recorded it."""
+    from ppo_continuous import provenance  # here only: ~0.3 s of imports more than variants'
+
+    return provenance("envpool")
+
+
+@dataclass(frozen=True)
+class Resume:
+    """What a rerun keeps. `here`: the provenance a kept run's must match (None: no check);
+    `accept_provenance` keeps the runs that differ anyway (and still counts them); a diverged run is a
+    result, kept, unless `redo_diverged`."""
+
+    here: dict | None = None
+    accept_provenance: bool = False
+    redo_diverged: bool = False
+
+
+@dataclass(frozen=True)
+class RunState:
+    action: str  # keep | redo | new (nothing in the run's place)
+    status: str = ""  # of a kept run: complete | diverged
+    reason: str = ""  # why a run is redone
+    differences: tuple[str, ...] = ()  # of a finished run's provenance from `here`'s
+    detail: str = ""  # a kept diverged run's `diverged`
+
+
+def run_state(logdir: Path, spec: RunSpec, rules: Resume = Resume()) -> RunState:
+    """Whether a rerun keeps the spec's run: a complete run, or a diverged one (unless redo_diverged),
+    with this spec's settings and, unless accept_provenance, `here`'s provenance; else why not."""
+    path = run_dir(logdir, spec)
+    if not os.path.lexists(path):
+        return RunState("new")
+    try:
+        summary = read_summary(path)
+    except BadSummary as e:
+        return RunState("redo", reason=str(e))
+    settings = spec.settings()
+    if summary.get("status") == "diverged":
+        wrong = [k for k, v in settings.items() if not same_setting(summary[k], v)]
+        if wrong:
+            return RunState("redo", reason=f"{wrong[0]} {summary[wrong[0]]!r}, not {settings[wrong[0]]!r}")
+        if rules.redo_diverged:
+            return RunState("redo", reason="diverged (--redo-diverged)")
+        status = "diverged"
+    else:
+        why = incomplete_reason(summary, settings)
+        if why:
+            return RunState("redo", reason=why)
+        status = "complete"
+    differences = ()
+    if rules.here is not None:
+        differences = tuple(provenance_differences(summary.get("provenance"), rules.here))
+    detail = str(summary.get("diverged", "")) if status == "diverged" else ""
+    if differences and not rules.accept_provenance:
+        reason = "provenance differs: " + ", ".join(differences)
+        return RunState("redo", status, reason, differences)
+    return RunState("keep", status, differences=differences, detail=detail)
+
+
+@dataclass
+class Survey:
+    """The grid's runs as a rerun finds them: each spec's RunState, in the grid's order."""
+
+    states: dict[RunSpec, RunState]
+
+    def kept(self, status: str) -> list[RunSpec]:
+        return [s for s, st in self.states.items() if st.action == "keep" and st.status == status]
+
+    @property
+    def todo(self) -> list[RunSpec]:
+        return [s for s, st in self.states.items() if st.action != "keep"]
+
+    def provenance_line(self, accepted: bool) -> str | None:
+        """`12 complete runs differ in provenance: mujoco 3.1.6 (here 2.3.7): 12; ...`, or None if none do."""
+        differ = [st for st in self.states.values() if st.differences]
+        if not differ:
+            return None
+        counts = Counter(d for st in differ for d in st.differences)
+        what = "; ".join(f"{d}: {n}" for d, n in counts.most_common())
+        kinds = "complete" if all(st.status == "complete" for st in differ) else "complete or diverged"
+        tail = (
+            "counted as they are (--accept-provenance)"
+            if accepted
+            else "rerun them, or pass --accept-provenance"
+        )
+        return f"{len(differ)} {kinds} run{'s' * (len(differ) > 1)} differ in provenance: {what}; {tail}"
+
+    def redo_line(self) -> str | None:
+        """Why the runs found in place are redone, counted: `3 runs to redo ...: status 'failed': 2; ...`."""
+        reasons = Counter(
+            "provenance differs" if st.reason.startswith("provenance") else st.reason
+            for st in self.states.values()
+            if st.action == "redo"
+        )
+        if not reasons:
+            return None
+        n = sum(reasons.values())
+        what = "; ".join(f"{r}: {k}" for r, k in reasons.most_common())
+        return f"{n} run{'s' * (n > 1)} to redo (the old ones go to {ASIDE_DIR}/, never deleted): {what}"
+
+
+def survey(logdir: Path, specs: list[RunSpec], rules: Resume = Resume()) -> Survey:
+    return Survey({s: run_state(logdir, s, rules) for s in specs})
+
+
 class RunBusy(Exception):
     """A live trainer holds the run directory (another sweep's, or one a killed sweep left)."""
 
@@ -364,7 +478,9 @@ _PR_SET_PDEATHSIG = 1
 @dataclass
 class Result:
     spec: RunSpec
-    status: str  # done | skipped | failed | diverged | interrupted
+    # done | skipped (complete before) | failed | diverged | interrupted | kept-diverged (diverged before:
+    # final unless --redo-diverged) | postponed (not started: --time-limit)
+    status: str
     log: Path
     seconds: float = 0.0
     detail: str = ""
@@ -590,8 +706,9 @@ class RayBackend:
         except self.ray.exceptions.TaskCancelledError:  # cancelled before a node started it
             return not_started(self.logdir, pack)
         except self.ray.exceptions.RayError as e:  # the task itself failed: a worker or node died
-            detail = f"ray task failed: {type(e).__name__}"
-            return [Result(s, "failed", log, time.time() - t0, detail) for s in pack.specs]
+            return after_lost_task(
+                self.logdir, pack, log, time.time() - t0, f"ray task failed: {type(e).__name__}"
+            )
         finally:
             with self._lock:
                 self._refs.discard(ref)
@@ -631,6 +748,26 @@ class RayBackend:
         self.ray.shutdown()  # stops the instance it started; only disconnects from a cluster
 
 
+def after_lost_task(logdir: Path, pack: Pack, log: Path, seconds: float, error: str) -> list[Result]:
+    """The pack's results when its task failed without returning them (its worker or node died): each
+    seed as its summary says, as for a packed process (LocalBackend._result): a seed that completed, or
+    diverged, before the loss is that; only the others failed, with `error`."""
+    results = []
+    for spec in pack.specs:
+        try:
+            summary = read_summary(run_dir(logdir, spec))
+            found = incomplete_reason(summary, spec.settings())
+        except BadSummary as e:
+            summary, found = {}, str(e)
+        if found is None:
+            results.append(Result(spec, "done", log, seconds))
+        elif summary.get("status") == "diverged":
+            results.append(Result(spec, "diverged", log, seconds, f"{error}, {summary.get('diverged')}"))
+        else:
+            results.append(Result(spec, "failed", log, seconds, f"{error}; the seed's run: {found}"))
+    return results
+
+
 def hms(seconds: float) -> str:
     seconds = round(seconds)
     return f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
@@ -668,23 +805,119 @@ def processes_text(n: int) -> str:
     return f"{n} trainer process{'' if n == 1 else 'es'}"
 
 
-def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic,
-            pack: int = 1) -> list[Result]:  # fmt: skip
-    """The specs not yet complete, in packs of up to `pack` seeds (make_packs), on `workers` threads
-    that each hand one pack at a time to the backend; a KeyboardInterrupt stops them all."""
+# --------------------------------------------------------------------------- --time-limit
+
+GUESS_US_PER_SEED_STEP = 500.0  # an env with no complete run yet: a pack of n seeds x T steps, n*T*500 us
+START_SECONDS = 30.0  # a process's start-up and final evaluation, which a summary's seconds leave out
+MARGIN = 1.2  # over the median: the heads differ by up to ~1.25x in speed, and this machine is noisy
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in `90m`, `2h30m`, `3600s`, `1.5h` or plain seconds (`3600`)."""
+    number = r"(\d+(?:\.\d*)?|\.\d+)"
+    m = re.fullmatch(rf"{number}|(?:{number}h)?(?:{number}m)?(?:{number}s)?", text.strip())
+    if not m or not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: write e.g. 90m, 2h30m, 3600s or 3600 (seconds)")
+    plain, h, mins, secs = m.groups()
+    seconds = float(plain) if plain else 3600 * float(h or 0) + 60 * float(mins or 0) + float(secs or 0)
+    if seconds <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a time limit must be more than 0 s")
+    return seconds
+
+
+class PackTimes:
+    """Estimates of a pack's wall time, per env: the median over that env's records of the process's wall
+    seconds per step, times the pack's steps, times MARGIN. A record is (pack size n, seconds per step):
+    each run of this sweep that is done, from its process's wall time; until this sweep has one for the
+    env, each complete run in the logdir, from its summary's training seconds (rollout + update; the
+    env's steps are part of the rollout's) over its global_step, plus START_SECONDS, with n its
+    `num_seeds` (the sweep's --pack where the summary predates it). A record of n seeds gives a pack of
+    m: no less than its time (a smaller pack takes no longer), m/n times it for m > n (one process
+    of m seeds is faster than m/n of n). No record: GUESS_US_PER_SEED_STEP for each seed's step."""
+
+    def __init__(self, logdir: Path, pack: int):
+        self._logdir: dict[str, list[tuple[int, float]]] = {}
+        self._sweep: dict[str, list[tuple[int, float]]] = {}
+        self._lock = threading.Lock()
+        for path in sorted(logdir.glob("*/summary.json")):
+            try:
+                summary = read_summary(path.parent)
+            except BadSummary:
+                continue
+            seconds, steps = summary.get("seconds"), summary.get("global_step")
+            if incomplete_reason(summary) or not isinstance(seconds, dict):
+                continue
+            try:
+                wall = float(seconds["rollout"]) + float(seconds["update"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            n = summary.get("num_seeds", pack)
+            if wall > 0 and isinstance(n, int) and n >= 1:
+                self._logdir.setdefault(summary["env"], []).append((n, wall / steps))
+
+    def learn(self, pack: Pack, results: list[Result]) -> None:
+        """A pack of this sweep has ended: its seeds that are done give its wall time."""
+        seconds = max([r.seconds for r in results if r.status == "done"], default=0.0)
+        if seconds > 0:
+            with self._lock:
+                steps = pack.specs[0].total_timesteps
+                self._sweep.setdefault(pack.specs[0].env, []).append((len(pack.specs), seconds / steps))
+
+    def seconds(self, pack: Pack) -> float:
+        env, m, steps = pack.specs[0].env, len(pack.specs), pack.specs[0].total_timesteps
+        with self._lock:
+            records, start = self._sweep.get(env), 0.0
+            if not records:
+                records, start = self._logdir.get(env), START_SECONDS
+        if not records:
+            return m * steps * GUESS_US_PER_SEED_STEP * 1e-6 * MARGIN + START_SECONDS
+        per_step = statistics.median(s * max(1.0, m / n) for n, s in records)
+        return per_step * steps * MARGIN + start
+
+
+def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic, pack: int = 1,
+            rules: Resume = Resume(), time_limit: float | None = None) -> list[Result]:  # fmt: skip
+    """The specs whose runs `rules` does not keep (run_state), in packs of up to `pack` seeds (make_packs),
+    on `workers` threads that each hand one pack at a time to the backend; a KeyboardInterrupt stops them
+    all. With `time_limit` (seconds from now, on `clock`), a pack whose estimate (PackTimes) says it
+    cannot end in the time left is not started (a "postponed" result a seed); a running one goes on."""
     start = clock()
-    complete = {s for s in specs if is_complete(backend.logdir, s)}
-    results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in specs if s in complete]
-    todo = [s for s in specs if s not in complete]
+    found = survey(backend.logdir, specs, rules)
+    results = [Result(s, "skipped", log_path(backend.logdir, s)) for s in found.kept("complete")]
+    results += [Result(s, "kept-diverged", log_path(backend.logdir, s), detail=found.states[s].detail)
+                for s in found.kept("diverged")]  # fmt: skip
+    order = {s: i for i, s in enumerate(specs)}
+    results.sort(key=lambda r: order[r.spec])
+    todo = found.todo
     packs = make_packs(todo, pack)
     processes = f" ({processes_text(len(packs))} of up to {pack} seeds)" if len(packs) < len(todo) else ""
-    log(f"{len(specs)} runs: {len(results)} already complete, {len(todo)} to run with {workers} workers"
-        + processes)  # fmt: skip
+    diverged = len(found.kept("diverged"))
+    kept = f", {diverged} diverged (kept: --redo-diverged reruns)" if diverged else ""
+    log(f"{len(specs)} runs: {len(found.kept('complete'))} already complete{kept}, {len(todo)} to run with "
+        f"{workers} workers" + processes)  # fmt: skip
+    for line in (found.provenance_line(rules.accept_provenance), found.redo_line()):
+        if line:
+            log(line)
+    deadline = None if time_limit is None else start + time_limit
+    times = PackTimes(backend.logdir, pack) if deadline is not None else None
+
+    def run_if_it_fits(p: Pack) -> list[Result]:
+        if deadline is not None:
+            need, left_s = times.seconds(p), deadline - clock()
+            if need > left_s:
+                detail = f"~{hms(need)} needed, {hms(max(0.0, left_s))} left"
+                return [Result(s, "postponed", log_path(backend.logdir, p), detail=detail) for s in p.specs]
+        out = backend.run(p)
+        if times is not None:
+            times.learn(p, out)
+        return out
+
     pool = cf.ThreadPoolExecutor(max_workers=workers)
-    futures = {pool.submit(backend.run, p): p for p in packs}
+    futures = {pool.submit(run_if_it_fits, p): p for p in packs}
     pending = set(futures)
     left = dict.fromkeys(todo)  # the runs not yet finished, in order
     running = dict.fromkeys(packs)  # the packs not yet finished: the pool runs the first `workers`
+    postponed = []  # not logged one by one: a time limit can leave most of a grid
     try:
         while pending:
             # A timeout keeps the main thread able to take KeyboardInterrupt.
@@ -696,6 +929,12 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
                 for r in pack_results:  # all of them have finished: none is left for the ETA
                     left.pop(r.spec, None)
                 for r in pack_results:
+                    if r.status == "postponed":
+                        if not postponed:
+                            log(f"time limit: not starting {futures[fut].name} ({r.detail}), nor any pack "
+                                "estimated not to end in time; the packs running finish")  # fmt: skip
+                        postponed.append(r)
+                        continue
                     results.append(r)
                     elapsed = clock() - start
                     log(progress_line(r, results, len(specs), list(left), workers, elapsed, in_flight))
@@ -710,18 +949,31 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
         for fut in pending:
             results += not_started(backend.logdir, futures[fut]) if fut.cancelled() else fut.result()
     pool.shutdown(wait=True)
-    return results
+    return results + postponed
 
 
 def report(results: list[Result], log=print) -> int:
-    statuses = ("done", "skipped", "failed", "diverged", "interrupted")
+    """The closing summary; the exit code: 130 if a run was interrupted (or not started by a Ctrl-C), 1 if
+    one failed or diverged in this sweep, else 0: kept diverged runs are results, and packs a time limit
+    left unstarted are for the next sweep."""
+    statuses = ("done", "skipped", "failed", "diverged", "interrupted", "kept-diverged", "postponed")
     by = {s: [r for r in results if r.status == s] for s in statuses}
-    log("\nsummary: " + ", ".join(f"{len(v)} {k}" for k, v in by.items()))
+    line = ", ".join(f"{len(by[k])} {k}" for k in statuses[:5])
+    if by["kept-diverged"]:
+        line += f", {len(by['kept-diverged'])} kept diverged"
+    log("\nsummary: " + line)
     for r in by["failed"] + by["diverged"]:
         log(f"  {r.status}: {r.spec.run_id} ({r.detail}); log: {r.log}")
+    for r in by["kept-diverged"]:
+        log(f"  kept diverged: {r.spec.run_id} ({r.detail}); --redo-diverged reruns it")
     started = [r for r in by["interrupted"] if r.detail != "not started"]
     for r in started:
         log(f"  interrupted: {r.spec.run_id}; log: {r.log}")
+    if by["postponed"]:
+        packs = len({r.log for r in by["postponed"]})  # a pack's seeds share its log
+        runs = len(by["postponed"])
+        log(f"time limit: {packs} pack{'s' * (packs > 1)} ({runs} run{'s' * (runs > 1)}) not started; "
+            "rerun to continue")  # fmt: skip
     if by["interrupted"]:
         log("rerun the same command to resume: complete runs are skipped")
         return 130
@@ -731,18 +983,26 @@ def report(results: list[Result], log=print) -> int:
 # --------------------------------------------------------------------------- CLI
 
 
-def parse_list(text: str, cast=str) -> list:
-    """Comma-separated values; integers also take ranges, `1-5,8`."""
+def parse_list(text: str, cast=str, option: str = "") -> list:
+    """Comma-separated values; integers also take ranges, `1-5,8`. SystemExit, naming `option`, for a
+    value that is not of its type and for a range that goes down (`5-1`)."""
     out = []
     for part in text.split(","):
         part = part.strip()
         if not part:
             continue
-        if cast is int and "-" in part[1:]:
-            lo, hi = part.split("-", 1)
-            out.extend(range(int(lo), int(hi) + 1))
-        else:
-            out.append(cast(part))
+        try:
+            if cast is int and "-" in part[1:]:
+                cut = part.index("-", 1)  # after a first character that may be a minus
+                lo, hi = int(part[:cut]), int(part[cut + 1 :])
+                if hi < lo:
+                    raise SystemExit(f"{option} {part}: a range goes up, {lo}-{hi} is empty: write {hi}-{lo}")
+                out.extend(range(lo, hi + 1))
+            else:
+                out.append(cast(part))
+        except ValueError:
+            kind = {int: "an integer (e.g. 1-3 or 1,4,7)", float: "a number (e.g. 0.5,1)"}[cast]
+            raise SystemExit(f"{option} {text!r}: {part!r} is not {kind}") from None
     return out
 
 
@@ -764,7 +1024,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run_sweep.sh",
         description="Run a preset grid of ppo_continuous.py trainings, resumably. "
-        "Arguments after `--` are passed to every trainer call.",
+        "Arguments after `--` are passed to every trainer call. Exit code: 130 if a run was interrupted, "
+        "1 if one failed or diverged in this sweep, else 0 (also when --time-limit left packs unstarted).",
     )
     p.add_argument("preset", choices=sorted(PRESETS))
     p.add_argument(
@@ -809,9 +1070,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--trainer",
         default=os.environ.get(TRAINER_ENV_VAR),
-        help=f"trainer command (default: ${TRAINER_ENV_VAR} or `python ppo_continuous.py`)",
+        help=f"trainer command (default: ${TRAINER_ENV_VAR} or this Python on ppo_continuous.py; runs' "
+        "provenance is checked against this Python's packages either way)",
+    )
+    p.add_argument(
+        "--accept-provenance",
+        action="store_true",
+        help="count a complete (or diverged) run as it is even if its provenance (Python, torch, numpy, "
+        "scipy, gymnasium or mujoco version, a dirty tree; not the commit) differs from this environment's",
+    )
+    p.add_argument(
+        "--redo-diverged",
+        action="store_true",
+        help="rerun the runs that diverged (by default a divergence is a result: kept, skipped)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=parse_duration,
+        metavar="DURATION",
+        help="start no pack that is estimated not to end within DURATION of the sweep's start (90m, "
+        "2h30m, 3600s, 3600); the packs running finish. Estimate: the median wall seconds per step of "
+        "the env's runs done in this sweep, else of its complete runs in the logdir (their summaries' "
+        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}; with neither, "
+        f"{GUESS_US_PER_SEED_STEP:g} us per step of each seed, +{START_SECONDS:g} s",
     )
     return p
+
+
+def refuse_sweep_options(extra: list[str], parser: argparse.ArgumentParser) -> None:
+    """SystemExit for an option of the sweep's own after `--` (`-- --dry-run`), where it would go to every
+    trainer instead (and into the run names), and not do what it says."""
+    short = {o for o in parser._option_string_actions if not o.startswith("--")}
+    for arg in extra:
+        flag = arg.partition("=")[0]
+        if flag in parser._option_string_actions or (not arg.startswith("--") and arg[:2] in short):
+            raise SystemExit(
+                f"{arg} after `--` is an option of the sweep, not of the trainer: put it before `--` "
+                "(what comes after `--` goes to every trainer call)"
+            )
 
 
 def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -> list[RunSpec]:
@@ -823,10 +1119,11 @@ def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -
             raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
         preset = replace(preset, methods=methods)
     if args.seeds:
-        preset = replace(preset, seeds=parse_list(args.seeds, int))
+        preset = replace(preset, seeds=parse_list(args.seeds, int, "--seeds"))
     for option, grid in (("sigma_inits", "sigma_inits"), ("ks", "ks"), ("d_mins", "d_mins")):
         if getattr(args, option):
-            preset = replace(preset, **{grid: parse_list(getattr(args, option), float)})
+            flag = "--" + option.replace("_", "-")
+            preset = replace(preset, **{grid: parse_list(getattr(args, option), float, flag)})
     passthrough_names(list(extra))  # refuses what it cannot name, before any run starts
     envs = parse_list(args.envs) if args.envs else preset.tasks(log)
     return expand(preset, envs, args.total_timesteps, tuple(extra))
@@ -843,21 +1140,34 @@ def main(argv: list[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1 :]
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    refuse_sweep_options(extra, parser)
+    args = parser.parse_args(argv)
     specs = specs_from_args(args, extra)
     logdir = args.logdir.resolve()
+    # This interpreter: the trainer runs in the sweep's environment, whose provenance here_provenance() is.
     trainer = shlex.split(args.trainer) if args.trainer else [sys.executable, str(ROOT / "ppo_continuous.py")]
+    rules = Resume(here_provenance(), args.accept_provenance, args.redo_diverged)
+    if rules.here["dirty"]:
+        note("warning: tracked files of this checkout have uncommitted changes: its runs record a dirty "
+             "tree, which a later sweep counts complete only with --accept-provenance")  # fmt: skip
     if args.dry_run:
-        # Each complete run (as a process of its own would run it) and each pack, at the place of its
-        # first run in the grid: with --pack 1, the listing of the sweep before packs.
-        complete = {s for s in specs if is_complete(logdir, s)}
-        packs = make_packs([s for s in specs if s not in complete], args.pack)
+        # Each kept run (as a process of its own would run it) and each pack, at the place of its first
+        # run in the grid: with --pack 1, the listing of the sweep before packs.
+        found = survey(logdir, specs, rules)
+        kept = {s: st.status for s, st in found.states.items() if st.action == "keep"}
+        packs = make_packs(found.todo, args.pack)
         order = {s: i for i, s in enumerate(specs)}
-        for p in sorted([Pack((s,)) for s in complete] + packs, key=lambda p: order[p.specs[0]]):
-            done = p.specs[0] in complete
-            print(("[complete] " if done else "") + shlex.join(trainer + p.trainer_args(logdir)))
-        todo = len(specs) - len(complete)
-        print(f"{len(specs)} runs ({len(complete)} complete, {todo} to run in {processes_text(len(packs))})")
+        for p in sorted([Pack((s,)) for s in kept] + packs, key=lambda p: order[p.specs[0]]):
+            status = kept.get(p.specs[0])
+            print((f"[{status}] " if status else "") + shlex.join(trainer + p.trainer_args(logdir)))
+        for line in (found.provenance_line(args.accept_provenance), found.redo_line()):
+            if line:
+                print(line)
+        diverged = len(found.kept("diverged"))
+        complete = f"{len(found.kept('complete'))} complete" + (f", {diverged} diverged" if diverged else "")
+        todo = len(found.todo)
+        print(f"{len(specs)} runs ({complete}, {todo} to run in {processes_text(len(packs))})")
         return 0
     if args.address and args.backend != "ray":
         raise SystemExit("--address is for --backend ray")
@@ -872,7 +1182,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        results = run_all(specs, backend, max(1, jobs), pack=args.pack)
+        results = run_all(
+            specs, backend, max(1, jobs), pack=args.pack, rules=rules, time_limit=args.time_limit
+        )
     finally:
         backend.close()
     return report(results)

@@ -14,11 +14,13 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from pathlib import Path
 
 import pytest
 
 import sweep
+import variants
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = f"{sys.executable} {ROOT / 'tests' / 'fake_trainer.py'}"
@@ -185,7 +187,7 @@ def test_ctrl_c_stops_runs_and_they_resume(tmp_path, pack):
     assert "3 done, 0 skipped" in again.stdout
 
 
-def test_a_diverged_and_a_sigterm_killed_trainer_are_reported_and_redone(tmp_path):
+def test_a_diverged_run_is_kept_a_sigterm_killed_one_redone(tmp_path):
     first = _sweep(tmp_path, env={"FAKE_DIVERGE_SEEDS": "1", "FAKE_SIGTERM_SEEDS": "2"})
     assert first.returncode == 130, first.stdout + first.stderr  # interrupted runs: rerun to resume
     assert "0 done, 0 skipped, 0 failed, 2 diverged, 2 interrupted" in first.stdout
@@ -194,8 +196,25 @@ def test_a_diverged_and_a_sigterm_killed_trainer_are_reported_and_redone(tmp_pat
     assert _status(tmp_path, "ToyTarget-v0__gaussian_T256__s1") == "diverged"
     s2 = json.loads((tmp_path / "ToyTarget-v0__gaussian_T256__s2" / "summary.json").read_text())
     assert s2["status"] == "interrupted" and s2["signal"] == "SIGTERM"
+    # A divergence is a result (Table 1's "k of n diverged"): kept where it is, reported, not redone.
     again = _sweep(tmp_path)
-    assert again.returncode == 0 and "4 done, 0 skipped" in again.stdout, again.stdout
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "4 runs: 0 already complete, 2 diverged (kept: --redo-diverged reruns), 2 to run" in again.stdout
+    assert (
+        "2 runs to redo (the old ones go to aside/, never deleted): status 'interrupted': 2" in again.stdout
+    )
+    assert "summary: 2 done, 0 skipped, 0 failed, 0 diverged, 0 interrupted, 2 kept diverged" in again.stdout
+    assert "kept diverged: ToyTarget-v0__gaussian_T256__s1 ({'quantity': 'parameters', 'update': 3" \
+        in again.stdout  # fmt: skip
+    assert _status(tmp_path, "ToyTarget-v0__gaussian_T256__s1") == "diverged"
+    # --redo-diverged reruns them, the diverged runs kept aside.
+    redo = _sweep(tmp_path, "--redo-diverged")
+    assert redo.returncode == 0 and "2 done, 2 skipped, 0 failed" in redo.stdout, redo.stdout + redo.stderr
+    assert "2 runs to redo (the old ones go to aside/, never deleted): diverged (--redo-diverged): 2" \
+        in redo.stdout  # fmt: skip
+    kept = [json.loads((p / "summary.json").read_text()) for p in (tmp_path / "aside").iterdir()]
+    assert sorted((k["seed"], k["status"]) for k in kept) == [(1, "diverged")] * 2 + [(2, "interrupted")] * 2
+    assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
 
 
 SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
@@ -239,6 +258,109 @@ def test_corrupt_or_foreign_summaries_are_rerun_and_kept_aside(tmp_path):
     kept = {p.name.split(".")[0]: p for p in (tmp_path / "aside").iterdir()}
     assert sorted(kept) == sorted([*names, "ToyTarget-v0__tgaussian_T256__s2"])
     assert (kept[names[1]] / "summary.json").read_text() == "[1, 2]"
+
+
+# --------------------------------------------------------------------------- provenance
+
+
+HERE = {**sweep.here_provenance(), "dirty": False}  # as a run from a clean tree records it
+HERE_MUJOCO = HERE["packages"]["mujoco"]
+# A tree with changes (a developer's, before a commit) makes real trainers record a dirty tree, which a
+# resume keeps only with --accept-provenance: the tests that resume real runs pass it there.
+ACCEPT_IF_DIRTY = ["--accept-provenance"] if sweep.here_provenance()["dirty"] else []
+
+
+def test_the_sweep_finds_the_provenance_the_trainer_records(capsys, monkeypatch, tmp_path):
+    """The trainer's own function, in the trainer's Python: the sweep's by default."""
+    import ppo_continuous
+
+    assert sweep.here_provenance() == ppo_continuous.provenance("envpool")
+    assert set(variants.PROVENANCE_PACKAGES) <= set(ppo_continuous.PROVENANCE_PACKAGES)  # it records them
+    monkeypatch.delenv(sweep.TRAINER_ENV_VAR, raising=False)
+    dry = ["table1", "--envs", "ToyTarget-v0", "--seeds", "1", "--logdir", str(tmp_path), "--dry-run"]
+    assert sweep.main(dry) == 0
+    cmd = capsys.readouterr().out.splitlines()[0].split()
+    assert cmd[:2] == [sys.executable, str(ROOT / "ppo_continuous.py")]
+
+
+@pytest.mark.parametrize(
+    "recorded, differences",
+    [
+        (HERE, []),
+        ({**HERE, "commit": "0" * 40, "cpu": "AMD EPYC", "blas": "openblas"}, []),  # none of these counts
+        ({**HERE, "packages": {**HERE["packages"], "mujoco": "3.1.6"}},
+         [f"mujoco 3.1.6 (here {HERE_MUJOCO})"]),
+        ({**HERE, "python": "3.9.0"}, [f"python 3.9.0 (here {HERE['python']})"]),
+        ({**HERE, "dirty": True}, ["dirty tree"]),
+        ({**HERE, "dirty": None}, []),  # an installed copy, no git: unknown, as the trainer has it
+        (None, ["no provenance recorded"]),
+        ({**HERE, "packages": {k: v for k, v in HERE["packages"].items() if k != "torch"}},
+         [f"torch not recorded (here {HERE['packages']['torch']})"]),
+        # envpool only where the run recorded it (its backend)
+        ({**HERE, "packages": {**HERE["packages"], "envpool": "0.0.1"}},
+         [f"envpool 0.0.1 (here {HERE['packages']['envpool'] or 'not installed'})"]),
+        ({**HERE, "packages": {k: v for k, v in HERE["packages"].items() if k != "envpool"}}, []),
+    ],
+)  # fmt: skip
+def test_provenance_differences(recorded, differences):
+    assert variants.provenance_differences(recorded, HERE) == differences
+
+
+def _rewrite_summary(logdir, run_id, **changes):
+    path = Path(logdir) / run_id / "summary.json"
+    summary = json.loads(path.read_text())
+    for key, value in changes.items():
+        if value is None:
+            summary.pop(key, None)
+        else:
+            summary[key] = value
+    path.write_text(json.dumps(summary))
+
+
+def test_a_run_of_another_environment_is_not_complete_without_accept_provenance(tmp_path, capsys):
+    first = _sweep(tmp_path)
+    assert first.returncode == 0 and "4 done" in first.stdout, first.stdout + first.stderr
+    runs = {(m, s): f"ToyTarget-v0__{m}_T256__s{s}" for m in ("gaussian", "tgaussian") for s in (1, 2)}
+    _rewrite_summary(tmp_path, runs["gaussian", 1], provenance={**HERE, "packages": {**HERE["packages"],
+                     "mujoco": "3.1.6"}})  # fmt: skip
+    _rewrite_summary(tmp_path, runs["gaussian", 2], provenance=None)  # a run older than the field
+    _rewrite_summary(tmp_path, runs["tgaussian", 1], provenance={**HERE, "dirty": True})
+    _rewrite_summary(tmp_path, runs["tgaussian", 2], provenance={**HERE, "commit": "0" * 40, "cpu": "x"})
+    dry = ["table1", "--envs", "ToyTarget-v0", "--policies", "gaussian,tgaussian", "--seeds", "1-2",
+           "--total-timesteps", "256", "--pack", "1", "--logdir", str(tmp_path), "--trainer", FAKE,
+           "--dry-run"]  # fmt: skip
+    differ = (f"3 complete runs differ in provenance: mujoco 3.1.6 (here {HERE_MUJOCO}): 1; dirty tree: 1; "
+              "no provenance recorded: 1")  # in the grid's order: seed 1 of both methods first  # fmt: skip
+    assert sweep.main(dry) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-3:] == [
+        f"{differ}; rerun them, or pass --accept-provenance",
+        "3 runs to redo (the old ones go to aside/, never deleted): provenance differs: 3",
+        "4 runs (1 complete, 3 to run in 3 trainer processes)",
+    ]
+    assert [line.startswith("[complete] ") for line in lines[:4]] == [False, False, False, True]
+    assert sweep.main([*dry, "--accept-provenance"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-2:] == [f"{differ}; counted as they are (--accept-provenance)",
+                          "4 runs (4 complete, 0 to run in 0 trainer processes)"]  # fmt: skip
+    assert "0 done, 4 skipped" in _sweep(tmp_path, "--accept-provenance").stdout
+    # Without it, they are rerun, saying why, and the old ones are kept aside.
+    second = _sweep(tmp_path)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert f"{differ}; rerun them, or pass --accept-provenance" in second.stdout
+    assert "3 done, 1 skipped, 0 failed" in second.stdout
+    kept = sorted(p.name.split(".")[0] for p in (tmp_path / "aside").iterdir())
+    assert kept == sorted(runs[k] for k in [("gaussian", 1), ("gaussian", 2), ("tgaussian", 1)])
+    assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
+    # A diverged run is kept only with this environment's provenance, too.
+    _rewrite_summary(tmp_path, runs["gaussian", 1], status="diverged", provenance={**HERE, "dirty": True})
+    spec = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
+    rules = sweep.Resume(HERE)
+    assert sweep.run_state(tmp_path, spec, rules).reason == "provenance differs: dirty tree"
+    assert (
+        sweep.run_state(tmp_path, spec, dataclasses.replace(rules, accept_provenance=True)).status
+        == "diverged"
+    )
 
 
 def test_an_unwritable_logdir_fails_each_run_and_still_reports(tmp_path):
@@ -331,6 +453,64 @@ def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
             sweep.main([*base, "--dry-run", "--", *extra])
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--seeds", "5-1"], "--seeds 5-1: a range goes up, 5-1 is empty: write 1-5"),
+        (["--seeds", "1-3,x"], "--seeds '1-3,x': 'x' is not an integer (e.g. 1-3 or 1,4,7)"),
+        (["--ks", "1,two"], "--ks '1,two': 'two' is not a number"),
+    ],
+)
+def test_bad_grid_values_are_one_line_errors(tmp_path, args, message):
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        sweep.main(["table1", "--envs", "ToyTarget-v0", "--logdir", str(tmp_path), "--dry-run", *args])
+    assert sweep.parse_list("-2-1,4", int) == [-2, -1, 0, 1, 4]  # a range may start below 0
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [["--dry-run"], ["--pack", "2"], ["-j", "2"], ["-j2"], ["--jobs=2"], ["--backend", "ray"],
+     ["--num-steps", "128", "--time-limit", "1h"], ["--accept-provenance"], ["--redo-diverged"],
+     ["--seeds", "1"]],
+)  # fmt: skip
+def test_sweep_options_after_the_double_dash_are_refused(tmp_path, extra):
+    base = ["table1", "--envs", "ToyTarget-v0", "--seeds", "1", "--logdir", str(tmp_path)]
+    with pytest.raises(
+        SystemExit, match=r"is an option of the sweep, not of the trainer: put it before `--`"
+    ):
+        sweep.main([*base, "--", *extra])
+    assert not any(tmp_path.iterdir())
+
+
+def test_run_sweep_sh_dry_run_after_the_double_dash_starts_nothing(tmp_path):
+    out = subprocess.run(
+        ["bash", str(ROOT / "run_sweep.sh"), "table1", "--envs", "ToyTarget-v0", "--logdir", str(tmp_path),
+         "--", "--dry-run"],
+        env=dict(os.environ, PYTHON=sys.executable, TGPPO_TRAINER=FAKE), capture_output=True, text=True,
+        check=False,
+    )  # fmt: skip
+    assert out.returncode == 1 and not any(tmp_path.iterdir()), out.stdout + out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        "--dry-run after `--` is an option of the sweep, not of the trainer: put it before `--` "
+        "(what comes after `--` goes to every trainer call)"
+    )
+
+
+# --------------------------------------------------------------------------- --time-limit
+
+
+def test_a_time_limit_that_no_pack_fits_starts_none_and_says_so(tmp_path):
+    """No run of the env yet: a pack of 2 is estimated at 30 s and more, which 1 s cannot hold."""
+    out = _sweep(tmp_path, "--time-limit", "1s", pack=2)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "time limit: 2 packs (4 runs) not started; rerun to continue" in out.stdout
+    assert "summary: 0 done, 0 skipped" in out.stdout
+    assert not (tmp_path / "logs").exists()
+    out = _sweep(tmp_path, "--time-limit", "1h", pack=2)
+    assert out.returncode == 0 and "4 done" in out.stdout and "time limit" not in out.stdout, out.stdout
+    assert sweep.build_parser().parse_args(["table1", "--time-limit", "2h30m"]).time_limit == 9000
+
+
 # --------------------------------------------------------------------------- packs
 
 
@@ -397,25 +577,39 @@ def test_a_packed_sweep_fails_and_resumes_per_seed(tmp_path, capsys):
     assert "--seed 1 --num-seeds 5" in log.read_text()
     statuses = [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in range(1, 6)]
     assert statuses == ["complete", "failed", "failed", "complete", "diverged"]
-    # The dry run lists the complete runs and the two processes in the grid's order.
+    # The dry run lists the kept runs (the diverged one too) and the process of 2-3, in the grid's order;
+    # with --redo-diverged, seed 5 is a process of its own, with the command of a run without packs.
     dry = ["table1", "--envs", "ToyTarget-v0", "--total-timesteps", "256", *grid, "--logdir", str(tmp_path)]
     assert sweep.main([*dry, "--trainer", FAKE, "--pack", "5", "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [line.startswith("[complete] ") for line in lines[:-1]] == [True, False, True, False]
+    assert [line.split()[0] for line in lines[:4]] == [
+        "[complete]",
+        sys.executable,
+        "[complete]",
+        "[diverged]",
+    ]
     assert "--seed 2 --num-seeds 2 " in lines[1] and "--exp-name 'ToyTarget-v0__gaussian_T256__s{seed}'" \
         in lines[1]  # fmt: skip
+    assert lines[4:] == ["2 runs to redo (the old ones go to aside/, never deleted): status 'failed': 2",
+                         "5 runs (2 complete, 1 diverged, 2 to run in 1 trainer process)"]  # fmt: skip
+    assert sweep.main([*dry, "--trainer", FAKE, "--pack", "5", "--dry-run", "--redo-diverged"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
     assert "--seed 5 --total-timesteps" in lines[3] and "--num-seeds" not in lines[3]
     assert "--exp-name ToyTarget-v0__gaussian_T256__s5" in lines[3]
     assert lines[-1] == "5 runs (2 complete, 3 to run in 2 trainer processes)"
     second = _sweep(tmp_path, *grid, pack=5)
     assert second.returncode == 0, second.stdout + second.stderr
-    assert "5 runs: 2 already complete, 3 to run with 2 workers (2 trainer processes of up to 5 seeds)\n" \
-        in second.stdout  # fmt: skip
-    assert "3 done, 2 skipped, 0 failed" in second.stdout
+    assert "5 runs: 2 already complete, 1 diverged (kept: --redo-diverged reruns), 2 to run with 2 workers " \
+        "(1 trainer process of up to 5 seeds)\n" in second.stdout  # fmt: skip
+    assert "2 done, 2 skipped, 0 failed, 0 diverged, 0 interrupted, 1 kept diverged" in second.stdout
     assert {p.name for p in (tmp_path / "logs").iterdir()} == {
-        f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in ("1-5", "2-3", "5")}  # fmt: skip
+        f"ToyTarget-v0__gaussian_T256__s{s}.log" for s in ("1-5", "2-3")}  # fmt: skip
     kept = (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s2-3.log").read_text()
     assert "--- the previous ToyTarget-v0__gaussian_T256__s3 is kept as" in kept
+    assert sorted(p.name.split(".")[0][-2:] for p in (tmp_path / "aside").iterdir()) == ["s2", "s3"]
+    third = _sweep(tmp_path, *grid, "--redo-diverged", pack=5)
+    assert third.returncode == 0 and "1 done, 4 skipped" in third.stdout, third.stdout + third.stderr
+    assert "--num-seeds" not in (tmp_path / "logs" / "ToyTarget-v0__gaussian_T256__s5.log").read_text()
     assert sorted(p.name.split(".")[0][-2:] for p in (tmp_path / "aside").iterdir()) == ["s2", "s3", "s5"]
     assert "0 done, 5 skipped" in _sweep(tmp_path, *grid, pack=5).stdout
 
@@ -447,8 +641,12 @@ def test_real_trainer_run_on_toy_task_then_table(tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["global_step"] >= 512
     assert (run_dir / "episodes.csv").exists() and (run_dir / "updates.csv").exists()
+    # The trainer records the provenance that the sweep finds here.
+    dirty = sweep.here_provenance()["dirty"]
+    assert variants.provenance_differences(summary["provenance"], HERE) == (["dirty tree"] if dirty else [])
+    cmd[cmd.index("--") : cmd.index("--")] = ACCEPT_IF_DIRTY
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
-    assert "0 done, 1 skipped" in again.stdout
+    assert "0 done, 1 skipped" in again.stdout, again.stdout + again.stderr
     from plots import data
 
     runs, incomplete = data.load_runs([tmp_path])
@@ -465,6 +663,43 @@ def test_ray_backend_without_ray_names_the_extra(monkeypatch, tmp_path):
     with pytest.raises(SystemExit, match=r'pip install -e "\.\[ray\]"'):
         sweep.main(args)
     assert not any(tmp_path.iterdir())  # nothing was started
+
+
+def test_a_lost_ray_task_fails_only_the_seeds_not_finished(tmp_path):
+    """A Ray error for a pack (its worker died): the seeds whose summaries are complete are done, a diverged
+    one is diverged; only the others failed. Through RayBackend.run, with a stand-in for ray."""
+    from synthetic_runs import write_run
+
+    specs = [dataclasses.replace(SPEC, seed=s) for s in (1, 2, 3, 4, 5)]
+    for s, status in [(1, "complete"), (2, "diverged"), (3, "interrupted")]:
+        write_run(tmp_path / specs[s - 1].run_id, "ToyTarget-v0", "gaussian", s, total_timesteps=256,
+                  status=status, diverged={"update": 3} if status == "diverged" else None)  # fmt: skip
+    write_run(tmp_path / specs[4].run_id, "ToyTarget-v0", "gaussian", 5, total_timesteps=256, sigma_init=0.3)
+
+    class RayError(Exception):
+        pass
+
+    def get(ref):
+        raise RayError("the worker died")
+
+    fake_ray = types.SimpleNamespace(
+        get=get, exceptions=types.SimpleNamespace(RayError=RayError, TaskCancelledError=KeyboardInterrupt)
+    )
+    backend = object.__new__(sweep.RayBackend)  # without ray.init
+    backend.ray, backend.logdir, backend.trainer = fake_ray, tmp_path, FAKE.split()
+    backend.stopping, backend._refs, backend._lock = threading.Event(), set(), threading.Lock()
+    backend._task = types.SimpleNamespace(remote=lambda *args: "ref")
+    results = backend.run(sweep.Pack(tuple(specs)))
+    assert [(r.spec.seed, r.status) for r in results] == [
+        (1, "done"), (2, "diverged"), (3, "failed"), (4, "failed"), (5, "failed")]  # fmt: skip
+    details = [r.detail for r in results]
+    assert details[0] == "" and details[1] == "ray task failed: RayError, {'update': 3}"
+    assert details[2] == "ray task failed: RayError; the seed's run: status 'interrupted'"
+    assert details[3] == "ray task failed: RayError; the seed's run: no summary.json"
+    assert (
+        details[4] == "ray task failed: RayError; the seed's run: sigma_init 0.3, not 0.5"
+    )  # another cell's
+    assert all(r.log == sweep.log_path(tmp_path, sweep.Pack(tuple(specs))) for r in results)
 
 
 @pytest.fixture(scope="module")
@@ -509,6 +744,7 @@ def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, 
         json.dumps({"status": "interrupted", "total_timesteps": 512})
     )
     grid[1] = "ToyTarget-v0"
+    grid += ACCEPT_IF_DIRTY
     second = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, *TINY)
     assert second.returncode == 0, second.stdout + second.stderr
     assert "1 done, 1 skipped, 0 failed" in second.stdout
