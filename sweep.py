@@ -810,6 +810,10 @@ def processes_text(n: int) -> str:
 GUESS_US_PER_SEED_STEP = 500.0  # an env with no complete run yet: a pack of n seeds x T steps, n*T*500 us
 START_SECONDS = 30.0  # a process's start-up and final evaluation, which a summary's seconds leave out
 MARGIN = 1.2  # over the median: the heads differ by up to ~1.25x in speed, and this machine is noisy
+# A pack of S seeds takes ~(PACK_OVERHEAD_SEEDS + S) units a step: what one process pays once a step for
+# all its seeds (the update's per-op cost, mostly) is worth ~2.5 seeds' own cost (bench_pack.py:
+# 259 us a step at S = 1, 774 us at S = 8, HalfCheetah-v4).
+PACK_OVERHEAD_SEEDS = 2.5
 
 
 def parse_duration(text: str) -> float:
@@ -833,7 +837,8 @@ class PackTimes:
     env's steps are part of the rollout's) over its global_step, plus START_SECONDS, with n its
     `num_seeds` (the sweep's --pack where the summary predates it). A record of n seeds gives a pack of
     m: no less than its time (a smaller pack takes no longer), m/n times it for m > n (one process
-    of m seeds is faster than m/n of n). No record: GUESS_US_PER_SEED_STEP for each seed's step."""
+    of m seeds takes (PACK_OVERHEAD_SEEDS + m) / (PACK_OVERHEAD_SEEDS + n) times it). No record:
+    GUESS_US_PER_SEED_STEP for each seed's step."""
 
     def __init__(self, logdir: Path, pack: int):
         self._logdir: dict[str, list[tuple[int, float]]] = {}
@@ -871,7 +876,8 @@ class PackTimes:
                 records, start = self._logdir.get(env), START_SECONDS
         if not records:
             return m * steps * GUESS_US_PER_SEED_STEP * 1e-6 * MARGIN + START_SECONDS
-        per_step = statistics.median(s * max(1.0, m / n) for n, s in records)
+        k = PACK_OVERHEAD_SEEDS
+        per_step = statistics.median(s * (k + m) / (k + n) for n, s in records)
         return per_step * steps * MARGIN + start
 
 
@@ -902,15 +908,25 @@ def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.m
     times = PackTimes(backend.logdir, pack) if deadline is not None else None
 
     def run_if_it_fits(p: Pack) -> list[Result]:
+        later = []
         if deadline is not None:
-            need, left_s = times.seconds(p), deadline - clock()
+            # A seed's numbers do not depend on its pack, so a pack that does not fit is cut to the first
+            # seeds that do; the others are postponed.
+            left_s, whole = deadline - clock(), p
+            while len(p.specs) > 1 and times.seconds(p) > left_s:
+                p = Pack(p.specs[:-1])
+            need = times.seconds(p)
             if need > left_s:
-                detail = f"~{hms(need)} needed, {hms(max(0.0, left_s))} left"
-                return [Result(s, "postponed", log_path(backend.logdir, p), detail=detail) for s in p.specs]
+                p = Pack(())
+            detail = f"~{hms(times.seconds(whole))} needed, {hms(max(0.0, left_s))} left"
+            later = [Result(s, "postponed", log_path(backend.logdir, whole), detail=detail)
+                     for s in whole.specs[len(p.specs):]]  # fmt: skip
+            if not p.specs:
+                return later
         out = backend.run(p)
         if times is not None:
             times.learn(p, out)
-        return out
+        return out + later
 
     pool = cf.ThreadPoolExecutor(max_workers=workers)
     futures = {pool.submit(run_if_it_fits, p): p for p in packs}

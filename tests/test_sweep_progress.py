@@ -180,28 +180,48 @@ def test_pack_time_estimates(tmp_path):
     def pack(n, steps=1000):
         return sweep.Pack(tuple(spec(s, steps) for s in range(1, n + 1)))
 
+    def scale(m, n):  # a pack of m seeds against one of n: (2.5 + m) / (2.5 + n)
+        return (sweep.PACK_OVERHEAD_SEEDS + m) / (sweep.PACK_OVERHEAD_SEEDS + n)
+
     # No run of the env yet: 500 us per step of each seed, + the margin and the start-up.
     assert sweep.PackTimes(tmp_path, 5).seconds(pack(2)) == pytest.approx(2 * 1000 * 500e-6 * 1.2 + 30)
-    # A summary without num_seeds was a pack of the sweep's --pack (here 4): a pack of 2 takes no longer,
-    # one of 8 twice as long; a budget twice as long, twice the training time.
+    # A summary without num_seeds was a pack of the sweep's --pack (here 4): a pack of 2 takes 4.5 / 6.5 of
+    # its time, one of 8 10.5 / 6.5; a budget twice as long, twice the training time.
     history(tmp_path, 1)
     times = sweep.PackTimes(tmp_path, 4)
-    assert times.seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
-    assert times.seconds(pack(8)) == pytest.approx(20 * 1.2 + 30)
-    assert times.seconds(pack(2, 2000)) == pytest.approx(20 * 1.2 + 30)
+    assert times.seconds(pack(2)) == pytest.approx(10 * scale(2, 4) * 1.2 + 30)
+    assert times.seconds(pack(8)) == pytest.approx(10 * scale(8, 4) * 1.2 + 30)
+    assert times.seconds(pack(2, 2000)) == pytest.approx(20 * scale(2, 4) * 1.2 + 30)
     # Another env's runs say nothing of this one's; incomplete runs, or ones without seconds, nothing.
     other = sweep.Pack((sweep.RunSpec("Hopper-v4", "gaussian", 1, 0.5, 2.0, 0.01, 1000),))
     assert times.seconds(other) == pytest.approx(1000 * 500e-6 * 1.2 + 30)
     write_run(tmp_path / "x", "ToyTarget-v0", "gaussian", 5, total_timesteps=1000, status="failed",
               seconds={"rollout": 1e6, "env": 0, "update": 0})  # fmt: skip
     write_run(tmp_path / "y", "ToyTarget-v0", "gaussian", 6, total_timesteps=1000)
-    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
+    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * scale(2, 4) * 1.2 + 30)
     # The median of the records: one slow run among three moves it little.
     history(tmp_path, 2, num_seeds=4)
     write_run(tmp_path / "z", "ToyTarget-v0", "gaussian", 7, total_timesteps=1000, num_seeds=4,
               seconds={"rollout": 100.0, "env": 0.0, "update": 0.0})  # fmt: skip
-    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * 1.2 + 30)
+    assert sweep.PackTimes(tmp_path, 4).seconds(pack(2)) == pytest.approx(10 * scale(2, 4) * 1.2 + 30)
     # A pack of this sweep that is done: its wall time, start-up included, replaces the logdir's figures.
     times.learn(pack(2), [sweep.Result(s, "done", Path("log"), 50.0) for s in pack(2).specs])
     assert times.seconds(pack(2)) == pytest.approx(50 * 1.2)
-    assert times.seconds(pack(4)) == pytest.approx(100 * 1.2)
+    assert times.seconds(pack(4)) == pytest.approx(50 * scale(4, 2) * 1.2)
+
+
+def test_a_pack_that_does_not_fit_is_cut_to_the_seeds_that_do(tmp_path):
+    """A pack of 4 is estimated at 0.01 s x 1000 x 6.5 / 4.5 x 1.2 + 30 = 47.3 s from a pack of 2's record:
+    with 45 s left it starts seeds 1-3 (44.7 s) and postpones seed 4, whose numbers do not depend on the
+    pack it trains in."""
+    history(tmp_path, 9, num_seeds=2)
+    backend = ClockBackend(tmp_path, 40.0)
+    results = sweep.run_all([spec(s) for s in range(1, 5)], backend, 1, log=lambda *_: None,
+                            clock=backend.clock, pack=4, time_limit=45)  # fmt: skip
+    assert backend.started == [spec(1).name_pattern.format(seed="1-3")]
+    assert [(r.spec.seed, r.status) for r in results] == [
+        (1, "done"),
+        (2, "done"),
+        (3, "done"),
+        (4, "postponed"),
+    ]
