@@ -16,6 +16,7 @@ apart or refuse them (MixedRuns, one line naming the field, its values and the f
 from __future__ import annotations
 
 import csv
+import gzip
 import os
 import re
 import warnings
@@ -132,10 +133,14 @@ MAY_BE_NAN = {"losses/explained_variance"}
 
 
 def _read_csv(path: Path, log=print) -> dict[str, np.ndarray]:
-    """Columns as float arrays ({} for a missing or header-only file, with a warning). A row with a
-    field that is not a number is left out, not its whole column; non-finite values are counted."""
+    """Columns as float arrays ({} for a missing or header-only file, with a warning), from path or, where
+    only that exists, from path.gz. A row with a field that is not a number is left out, not its whole
+    column; non-finite values are counted."""
+    gz = path.with_name(path.name + ".gz")
+    if not path.exists() and gz.exists():  # a committed run of the full grid keeps its CSVs gzipped
+        path = gz
     try:
-        with open(path, newline="") as f:
+        with gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="") as f:
             reader = csv.DictReader(f)
             rows, bad = [], []
             for line, row in enumerate(reader, start=2):

@@ -342,6 +342,46 @@ def test_malformed_csv_rows_and_non_finite_or_empty_files_are_reported(tmp_path)
     assert r.updates == {} and any(f"{run / 'updates.csv'}: no rows" in n for n in notes)
 
 
+def test_a_runs_gzipped_csvs_read_as_the_plain_ones(tmp_path):
+    """The committed full grid keeps episodes.csv and updates.csv gzipped (results/ stays small): the plots
+    read them as the plain files, and a plain file, where both exist, wins."""
+    import gzip
+
+    plain = write_run(tmp_path / "plain" / "r", "Hopper-v4", "gaussian", 1)
+    packed = tmp_path / "gz" / "r"
+    shutil.copytree(plain, packed)
+    for name in ("episodes.csv", "updates.csv"):
+        with open(packed / name, "rb") as f, gzip.open(packed / f"{name}.gz", "wb") as g:
+            g.write(f.read())
+        (packed / name).unlink()
+    [a], _ = data.load_runs([tmp_path / "plain"])
+    [b], _ = data.load_runs([tmp_path / "gz"])
+    for source in ("episodes", "updates"):
+        x, y = getattr(a, source), getattr(b, source)
+        assert x.keys() == y.keys() and len(x["global_step"]) > 1
+        for key in x:
+            np.testing.assert_array_equal(x[key], y[key])
+    (packed / "episodes.csv").write_text("global_step,return,length,aBAR\n1,5,1,0\n")
+    [c], _ = data.load_runs([tmp_path / "gz"])
+    assert c.episodes["return"].tolist() == [5.0]
+
+
+def test_archive_gzips_only_finished_runs_and_lists_their_files(tmp_path, capsys):
+    from plots import archive
+
+    done = write_run(tmp_path / "done", "Hopper-v4", "gaussian", 1)
+    running = write_run(tmp_path / "running", "Hopper-v4", "gaussian", 2, status="interrupted")
+    before = data.load_runs([tmp_path])[0][0].episodes["return"]
+    assert archive.main([str(tmp_path)]) == 0
+    listed = capsys.readouterr().out.split()
+    assert listed == [str(done / n) for n in ("summary.json", "episodes.csv.gz", "updates.csv.gz")]
+    assert not (done / "episodes.csv").exists() and (running / "episodes.csv").exists()
+    np.testing.assert_array_equal(data.load_runs([tmp_path])[0][0].episodes["return"], before)
+    first = (done / "updates.csv.gz").read_bytes()
+    assert archive.main([str(tmp_path)]) == 0  # again: nothing changes
+    assert (done / "updates.csv.gz").read_bytes() == first
+
+
 # --------------------------------------------------------------------------- a run's identity
 
 
