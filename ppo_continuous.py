@@ -364,7 +364,7 @@ def batch_one_rounds_otherwise(n_in: int, n_out: int, rows: int, grads: tuple[bo
                   for shape in [(rows, n_in), (n_out, n_in), (1, n_out), (rows, n_out)])  # fmt: skip
     outputs = []
     for S in (1, 2):
-        with torch.enable_grad():
+        with torch.inference_mode(False), torch.enable_grad():  # whatever mode the caller is in
             x_, w_, b_ = (
                 t[:S].clone().requires_grad_(need) for t, need in zip((x, w, b), (*grads, grads[1]))
             )
