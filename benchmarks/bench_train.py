@@ -50,19 +50,36 @@ import contextlib, io, json, sys, tempfile, warnings
 warnings.simplefilter("ignore")
 sys.path.insert(0, sys.argv[1])
 import ppo_continuous as pc
+fields = json.loads(sys.argv[5])  # more Args fields (num_seeds, num_steps, env_backend)
+steps = fields.get("num_steps", pc.Args().num_steps)
 with tempfile.TemporaryDirectory() as logdir, contextlib.redirect_stdout(io.StringIO()):
     summary = pc.train(pc.Args(env=sys.argv[2], policy=sys.argv[3], logdir=logdir,
-                               total_timesteps=int(sys.argv[4]) * pc.Args().num_steps))
-print(json.dumps({"steps": summary["global_step"], **summary["seconds"]}))
+                               total_timesteps=int(sys.argv[4]) * steps, **fields))
+summaries = summary if isinstance(summary, list) else [summary]  # a packed run's: one a seed
+# A pack's seeds share the trainer's time: all their steps over the seconds (the same in every summary).
+print(json.dumps({"steps": sum(s["global_step"] for s in summaries), **summaries[0]["seconds"]}))
 """
 
 
-def timed_run(repo: str, env: str, policy: str, iterations: int) -> tuple:
-    """One training in a fresh process on the checkout repo: (steps/s, (rollout, env, update) shares);
-    the env share is None for a checkout whose summary does not report it."""
-    out = subprocess.run([sys.executable, "-c", TRAIN, repo, env, policy, str(iterations)],
-                         capture_output=True, text=True, check=True, env=dict(os.environ))  # fmt: skip
-    sec = json.loads(out.stdout.strip().splitlines()[-1])
+class ScriptFailed(RuntimeError):
+    """A benchmark's child process exited with an error (the message ends with its last stderr line)."""
+
+
+def run_script(script: str, *argv) -> str:
+    """The last line a Python script prints, run with argv in a fresh process (this process's environment)."""
+    out = subprocess.run([sys.executable, "-c", script, *map(str, argv)], check=False, capture_output=True,
+                         text=True, env=dict(os.environ))  # fmt: skip
+    if out.returncode:
+        last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+        raise ScriptFailed(f"{' '.join(map(str, argv))}: exit code {out.returncode}: {last}")
+    return out.stdout.strip().splitlines()[-1]
+
+
+def timed_run(repo: str, env: str, policy: str, iterations: int, **fields) -> tuple:
+    """One training in a fresh process on the checkout repo, fields: more of its Args (e.g. num_seeds):
+    (steps/s of all its seeds, (rollout, env, update) shares); the env share is None for a checkout
+    whose summary does not report it."""
+    sec = json.loads(run_script(TRAIN, repo, env, policy, iterations, json.dumps(fields)))
     busy = sec["rollout"] + sec["update"]
     env_share = sec["env"] / busy if "env" in sec else None
     return sec["steps"] / busy, (sec["rollout"] / busy, env_share, sec["update"] / busy)
@@ -120,9 +137,14 @@ def main():
 
 
 def ratio(mine: list, theirs: list) -> str:
-    """The median over repeats of mine / theirs within a repeat, with its range."""
-    ratios = sorted(a[0] / b[0] for a, b in zip(mine, theirs))
-    return f"{float(np.median(ratios)):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f})"
+    """The median over repeats of mine / theirs within a repeat (of runs' first items), with its range."""
+    return spread([a[0] / b[0] for a, b in zip(mine, theirs)])
+
+
+def spread(values: list, unit: str = "x") -> str:
+    """The median of values, with their range."""
+    values = sorted(values)
+    return f"{float(np.median(values)):.2f}{unit} ({values[0]:.2f}-{values[-1]:.2f})"
 
 
 if __name__ == "__main__":
