@@ -57,6 +57,7 @@ import tyro
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
 
+from array_ops import ops
 from envs import ConfigError, at_bound, make_env, make_envs
 from policies import HEADS, make_head
 from variants import lock_run_dir
@@ -247,9 +248,37 @@ def layer_init(layer, std=SQRT2, bias_const=0.0):
     return layer
 
 
+def mlp(x, layers, linear):
+    """CleanRL's 64-64 tanh network, the one definition of its math: tanh(tanh(x W1' + b1) W2' + b2) W3' + b3.
+
+    For torch tensors or numpy arrays (array_ops), one network or S of them (a leading seed axis), so that
+    training, the rollout and evaluation compute one function. `layers` are the three (weight, bias) pairs as
+    `linear(x, w, b)` takes them; each path keeps its own product, because the kernel and the layout of the
+    weights it reads decide the rounding: F.linear on an Agent's own (out, in) weights (evaluation,
+    MLP.forward), batched products on the flat buffer's (S, out, in) views (training, PackedMLP.linear),
+    numpy's matmul on transposed views of the live weights (the rollout and stochastic evaluation,
+    numpy_forward)."""
+    tanh = ops(x).tanh
+    (w1, b1), (w2, b2), (w3, b3) = layers
+    return linear(tanh(linear(tanh(linear(x, w1, b1)), w2, b2)), w3, b3)
+
+
+def numpy_linear(x, w, b):
+    """x w + b in numpy, w the transposed view (in, out), or (S, in, out), of a layer's weight."""
+    return x @ w + b
+
+
+def numpy_forward(layers):
+    """mlp in numpy on views of the live weights (they move with every optimizer step, and the rollout reads
+    them as they are for it): at the rollout's batch of one torch's per-op overhead (~1.5 us an op on this
+    CPU, array_ops) is most of the cost, ~35 us against ~8 us."""
+    views = [(w.detach().numpy().swapaxes(-1, -2), b.detach().numpy()) for w, b in layers]
+    return lambda x: mlp(x, views, numpy_linear)
+
+
 class MLP(nn.Module):
-    """CleanRL's 64-64 tanh network with orthogonal init. The forward calls the layers' functions, not
-    the three Linear modules as nn.Sequential would, which costs ~15 us more per call here."""
+    """CleanRL's 64-64 tanh network with orthogonal init (its math: mlp). The forward calls the layers'
+    functions, not the three Linear modules as nn.Sequential would, which costs ~15 us more per call here."""
 
     def __init__(self, in_dim: int, out_dim: int, out_std: float):
         super().__init__()
@@ -257,19 +286,15 @@ class MLP(nn.Module):
         self.l2 = layer_init(nn.Linear(64, 64))
         self.l3 = layer_init(nn.Linear(64, out_dim), std=out_std)
 
+    def layers(self):
+        return [(layer.weight, layer.bias) for layer in (self.l1, self.l2, self.l3)]
+
     def numpy_forward(self):
-        """The same forward in numpy, on views of the live weights, for the rollout's batch of one: there
-        torch's per-op overhead (~1.5 us an op on this CPU, array_ops) is most of the cost, ~35 us against ~8 us."""
-        (w1, b1), (w2, b2), (w3, b3) = [
-            (layer.weight.detach().numpy().T, layer.bias.detach().numpy())
-            for layer in (self.l1, self.l2, self.l3)
-        ]
-        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+        """forward in numpy (numpy_forward), for a batch of one."""
+        return numpy_forward(self.layers())
 
     def forward(self, x):
-        x = torch.tanh(F.linear(x, self.l1.weight, self.l1.bias))
-        x = torch.tanh(F.linear(x, self.l2.weight, self.l2.bias))
-        return F.linear(x, self.l3.weight, self.l3.bias)
+        return mlp(x, self.layers(), F.linear)
 
 
 class Agent(nn.Module):
@@ -377,7 +402,8 @@ def batch_one_rounds_otherwise(n_in: int, n_out: int, rows: int, grads: tuple[bo
 
 class PackedMLP:
     """S MLPs of one layout as one: the weights are FlatAdam.stacked's (S, out, in) views of the S modules'
-    parameters, the forward batched matmuls over x of shape (S, N, in) (torch.baddbmm; numpy's matmul).
+    parameters, the forward mlp with batched products over x of shape (S, N, in) (torch.baddbmm, linear;
+    numpy's matmul, numpy_forward).
 
     A lone seed (S = 1) gets the numbers it would get in a pack: a layer whose batch-one product rounds
     otherwise (batch_one_rounds_otherwise) goes through the batched kernel as the first of two, beside
@@ -396,17 +422,11 @@ class PackedMLP:
         return torch.baddbmm(b, x, w.transpose(1, 2))
 
     def __call__(self, x):
-        (w1, b1), (w2, b2), (w3, b3) = self.layers
-        x = torch.tanh(self.linear(x, w1, b1))
-        x = torch.tanh(self.linear(x, w2, b2))
-        return self.linear(x, w3, b3)
+        return mlp(x, self.layers, self.linear)
 
     def numpy_forward(self):
-        """MLP.numpy_forward for the S networks at once (views of the live weights)."""
-        (w1, b1), (w2, b2), (w3, b3) = [
-            (w.detach().numpy().transpose(0, 2, 1), b.detach().numpy()) for w, b in self.layers
-        ]
-        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+        """MLP.numpy_forward for the S networks at once, on x of shape (S, N, in)."""
+        return numpy_forward(self.layers)
 
 
 def packed_head(heads: list, stacked: dict):

@@ -748,23 +748,65 @@ def test_one_sample_running_mean_std_is_gymnasium_s():
         assert np.array_equal(mine.mean, ref.mean) and np.array_equal(mine.var, ref.var)
 
 
-def test_numpy_actor_forward_is_the_torch_forward():
+def _network_in_float64(state: dict, prefix: str, x: np.ndarray) -> np.ndarray:
+    """CleanRL's 64-64 tanh network written out here, in float64, from a state_dict."""
+    w = {n: state[f"{prefix}.{n}.weight"].double().numpy() for n in ("l1", "l2", "l3")}
+    b = {n: state[f"{prefix}.{n}.bias"].double().numpy() for n in ("l1", "l2", "l3")}
+    h = np.tanh(x.astype(np.float64) @ w["l1"].T + b["l1"])
+    h = np.tanh(h @ w["l2"].T + b["l2"])
+    return h @ w["l3"].T + b["l3"]
+
+
+@pytest.mark.parametrize("S", [1, 3])
+@pytest.mark.filterwarnings("ignore:grad and param do not obey the gradient layout contract")
+def test_training_rollout_and_evaluation_compute_one_network(S):
+    """One observation batch through every path of the network's one definition (pc.mlp), for the actor and
+    the critic of S seeds, before and after an optimizer step: training's (PackedMLP on the optimizer's
+    (S, out, in) views, with a graph and without: the update and the batched pass), the rollout's
+    (PackedMLP.numpy_forward, on views of the live weights) and evaluation's (evaluate.make_agent's Agent,
+    parameters of its own: MLP.forward, and MLP.numpy_forward for --stochastic). Each agrees with the network
+    written out here in float64 to float32's rounding (each path keeps its own kernel, hence not to the bit)."""
+    import evaluate
+
     torch.manual_seed(0)
-    agent = pc.Agent(17, HEADS["gaussian"](6))
-    opt = pc.FlatAdam(agent, lr=0.1)
-    forward = agent.actor.numpy_forward()
-    x = np.random.default_rng(0).normal(size=(1, 17)).astype(np.float32) * 3
+    obs_dim, act_dim = 17, 6
+    agents = [pc.Agent(obs_dim, HEADS["gaussian"](act_dim)) for _ in range(S)]
+    optimizer = pc.FlatAdam(agents, lr=0.1)
+    x = (np.random.default_rng(0).normal(size=(S, 5, obs_dim)) * 3).astype(np.float32)
+    args = pc.Args(policy="gaussian")
+    rollout_before = pc.PackedMLP(optimizer.stacked, "actor").numpy_forward()
     outputs = []
-    for _ in range(2):  # before and after an optimizer step: the numpy weights are views of the live ones
-        outputs.append(forward(x))
-        np.testing.assert_allclose(
-            outputs[-1], agent.actor(torch.from_numpy(x)).detach().numpy(), rtol=1e-5, atol=1e-6
-        )
-        assert outputs[-1].dtype == np.float32
-        opt.zero_grad()
-        agent.actor(torch.from_numpy(x)).sum().backward()
-        opt.step()
-    assert np.abs(outputs[1] - outputs[0]).min() > 1e-3
+    for _ in range(2):
+        for prefix, n_out in (("actor", act_dim), ("critic", 1)):
+            network = pc.PackedMLP(optimizer.stacked, prefix)
+            update = network(torch.from_numpy(x))  # the parameters require grad: the update's path
+            assert update.requires_grad
+            with torch.no_grad():
+                batched = network(torch.from_numpy(x))
+            paths = {"update": update.detach().numpy(), "batched pass": batched.numpy(),
+                     "rollout": network.numpy_forward()(x)}  # fmt: skip
+            for i, agent in enumerate(agents):
+                state = {k: v.clone() for k, v in agent.state_dict().items()}
+                evaluation = getattr(evaluate.make_agent(args, obs_dim, act_dim, state), prefix)
+                with torch.no_grad():
+                    deterministic = evaluation(torch.from_numpy(x[i])).numpy()
+                seed_paths = {name: out[i] for name, out in paths.items()}
+                seed_paths.update(
+                    evaluation=deterministic, stochastic_evaluation=evaluation.numpy_forward()(x[i])
+                )
+                reference = _network_in_float64(state, prefix, x[i])
+                assert reference.shape == (5, n_out)
+                for name, out in seed_paths.items():
+                    assert out.dtype == np.float32 and out.shape == reference.shape, name
+                    np.testing.assert_allclose(out, reference, rtol=1e-5, atol=1e-6, err_msg=name)
+            if prefix == "actor":
+                outputs.append(paths["rollout"])
+                # the rollout's numpy weights are views of the live ones: a forward made before a step sees it
+                np.testing.assert_array_equal(rollout_before(x), paths["rollout"])
+        optimizer.zero_grad()
+        pc.PackedMLP(optimizer.stacked, "actor")(torch.from_numpy(x)).sum().backward()
+        optimizer.step()
+    assert np.abs(outputs[1] - outputs[0]).min() > 1e-3  # the step moved every output
 
 
 def test_entropy_bonus_reaches_the_gradient(tmp_path):
