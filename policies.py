@@ -108,6 +108,7 @@ class Head(nn.Module):
     color = "k"  # in every figure
     takes_k_dmin = False  # whether eq. 8's k and d_min apply (they then split runs into variants)
     diagnostic = False  # a diagnostic (GBounds), not one of Table 1's methods
+    STD_POINTS = 256  # noise values per action dimension of the generic action_std (a sample() call each)
 
     has_log_std = True
     noise = "normal"  # the standard noise transform() takes: "normal" or "uniform" (float64)
@@ -202,8 +203,42 @@ class Head(nn.Module):
         raise NotImplementedError
 
     def action_std(self, out: torch.Tensor) -> torch.Tensor:
-        """Std of the env action (for logging; no gradient is promised)."""
-        raise NotImplementedError
+        """Std of the env action (for logging; no gradient is promised), shaped like the action.
+
+        Generic: the std of env_action(sample(out, noise)) over STD_POINTS noise values per action dimension
+        at the midpoints of equal probability, (i + 1/2) / n (their normal quantiles for "normal" noise), so
+        deterministic and free of any random stream: within ~5e-3 of the heads' closed forms (a few 1e-4 but
+        for GBounds' step), at the cost of n draws. A head with a closed form overrides it, for the
+        distribution the form is for (see draws_as).
+        """
+        with torch.no_grad():
+            n = self.STD_POINTS
+            u = (torch.arange(n, dtype=torch.float64) + 0.5) / n
+            points = (u if self.noise == "uniform" else torch.special.ndtri(u)).tolist()
+            shape = out.shape[:-1] + (self.act_dim,)
+            dtype = torch.float64 if self.noise == "uniform" else out.dtype
+
+            def action(z):
+                noise = torch.full(shape, z, dtype=dtype, device=out.device)
+                return self.env_action(self.sample(out, noise)).double()
+
+            shift = action(points[n // 2])  # the median's action: sums of squares about it lose no digits
+            total = total_sq = 0.0
+            for z in points:
+                d = action(z) - shift
+                total, total_sq = total + d, total_sq + d * d
+            mean = total / n
+            return (total_sq / n - mean * mean).clamp(min=0).sqrt().to(out.dtype)
+
+    @classmethod
+    def draws_as(cls, other: type[Head]) -> bool:
+        """Whether this head draws and acts as the head class `other` does (params, transform, sample and
+        env_action are other's): only then does a closed form written for other's distribution hold. A
+        subclass with a distribution of its own (a Laplace draw in a GaussianHead subclass) gets Head's
+        generic action_std instead of its parent's formula."""
+        return all(
+            getattr(cls, m) is getattr(other, m) for m in ("params", "transform", "sample", "env_action")
+        )
 
 
 HEADS: dict[str, type[Head]] = {}
@@ -270,6 +305,8 @@ class GaussianHead(Head):
         return self.sigma(out)
 
     def action_std(self, out):
+        if not self.draws_as(GaussianHead):  # the clipped normal's std is this head's only if it draws so
+            return super().action_std(out)
         return _clipped_normal_std(out, self.sigma(out))
 
 
@@ -381,6 +418,8 @@ class BetaHead(Head):
         return self.action_std(out)
 
     def action_std(self, out):
+        if not self.draws_as(BetaHead):
+            return super().action_std(out)
         return (2 * self.dist(out).stddev).to(out.dtype)
 
 
@@ -419,6 +458,8 @@ class LogitHead(GaussianHead):
         return (self.dist(out).entropy() + e_log_jac).sum(-1)
 
     def action_std(self, out):
+        if not self.draws_as(LogitHead):
+            return super().action_std(out)
         return _logit_moments(out, self.log_std, log_jac=False)[1]
 
 
@@ -643,6 +684,8 @@ class TGaussianHead(Head):
         return self.params(out, self.log_std)[-1].expand_as(out)
 
     def action_std(self, out):
+        if not self.draws_as(TGaussianHead):  # a subclass's own eq. 8 (adjust) is drawn by these methods
+            return super().action_std(out)
         with torch.no_grad():
             params = self.params(out.double(), self.log_std.double())
             _, (alpha, beta) = _tanh_truncated_standardise(params)
@@ -686,6 +729,8 @@ class GBoundsHead(GaussianHead):
         return torch.where(sample >= 0, 1.0, -1.0).to(sample.dtype)
 
     def action_std(self, out):
+        if not self.draws_as(GBoundsHead):
+            return super().action_std(out)
         # 2 sqrt(p (1 - p)) for p = P(sample >= 0), from the smaller of p and 1 - p: the larger
         # rounds to 1 long before the std is 0 (and torch's ndtr, (1 + erf) / 2, loses the tail)
         q = torch.special.erfc(out.abs() / (_SQRT2 * self.sigma(out))) / 2

@@ -4,13 +4,15 @@ import math
 
 import numpy as np
 import pytest
+import scipy.integrate
 import scipy.special
 import scipy.stats as st
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from policies import HEADS, BetaHead, _log_ndtr, _TanhTruncated, make_head
+from array_ops import ops
+from policies import HEADS, BetaHead, GaussianHead, Head, _log_ndtr, _TanhTruncated, make_head
 from scale_adjust import discount
 
 ACT = 3
@@ -118,6 +120,60 @@ def test_action_std_matches_monte_carlo(name):
     act = head.env_action(head.sample(out_b))
     mc = act.std(0)
     assert torch.allclose(head.action_std(out), mc, atol=5e-3, rtol=1e-2), (head.action_std(out), mc)
+
+
+class ClippedLaplaceHead(GaussianHead):
+    """A throwaway head for these tests: Laplace(mu, b = exp(log_std)) noise, clipped at the env as the
+    Gaussian's, drawn by the inverse CDF of uniforms. It subclasses GaussianHead and defines no action_std."""
+
+    noise = "uniform"
+    sample_in_float64 = True
+
+    def transform(self, params, u):
+        mu, b = params
+        xp = ops(u)
+        centred = u - 0.5
+        return mu - b * xp.sign(centred) * xp.log1p(-2 * xp.abs(centred))
+
+
+def clipped_laplace_std(mu: float, b: float) -> float:
+    """Std of clip(X, -1, 1), X ~ Laplace(mu, b): point masses at -1 and 1, the density between."""
+    lo, hi = st.laplace.cdf(-1, mu, b), st.laplace.sf(1, mu, b)
+    m1 = -lo + hi + scipy.integrate.quad(lambda x: x * st.laplace.pdf(x, mu, b), -1, 1, points=[mu])[0]
+    m2 = lo + hi + scipy.integrate.quad(lambda x: x * x * st.laplace.pdf(x, mu, b), -1, 1, points=[mu])[0]
+    return math.sqrt(m2 - m1 * m1)
+
+
+def test_a_head_with_a_distribution_of_its_own_gets_the_generic_action_std():
+    """A GaussianHead subclass that draws otherwise (Laplace) does not inherit the clipped normal's std (the
+    0.458 a Laplace head once logged at sigma 0.5): Head.action_std computes it from the head's own draw."""
+    assert not ClippedLaplaceHead.draws_as(GaussianHead)
+    assert all(HEADS[n].draws_as(GaussianHead) for n in ("gaussian", "capg"))
+    head = ClippedLaplaceHead(4).double()
+    with torch.no_grad():
+        head.log_std.copy_(torch.tensor([-2.0, -0.7, 0.0, 0.5]))
+    out = torch.tensor(
+        [[0.0, 0.0, 0.0, 0.0], [0.9, -0.5, 1.5, -3.0], [-1.2, 0.3, 0.99, 0.0]], dtype=torch.float64
+    )
+    b = head.log_std.exp().detach().numpy()
+    exact = np.array([[clipped_laplace_std(m, b[j]) for j, m in enumerate(row)] for row in out.tolist()])
+    std = head.action_std(out).numpy()
+    np.testing.assert_allclose(std, exact, atol=5e-3)
+    clipped_normal = GaussianHead.action_std(HEADS["gaussian"](4).double(), out[:1]).detach().numpy()
+    assert np.abs(clipped_normal - exact[:1]).max() > 0.05  # the formula it would have inherited is off
+
+
+@pytest.mark.parametrize("name", list(HEADS))
+def test_generic_action_std_is_each_heads_closed_form(name):
+    """Head.action_std, from the draw alone, against each head's own closed form (quadrature for logit)."""
+    head = head64(name)
+    out = outputs(head)
+    if head.has_log_std:
+        with torch.no_grad():
+            head.log_std.copy_(torch.tensor([-1.5, -0.5, 0.3]))
+    generic = Head.action_std(head, out)
+    assert generic.shape == head.action_std(out).shape == (len(out), ACT)
+    assert torch.allclose(generic, head.action_std(out).detach(), atol=1e-2, rtol=0)
 
 
 @pytest.mark.parametrize("name", ["logit", "tgaussian", "sa-tgaussian", "gaussian", "beta"])
