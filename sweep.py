@@ -3,6 +3,7 @@
     bash run_sweep.sh table1 -j 2              # the paper's Table 1, sigma_init 0.5
     bash run_sweep.sh ablation-k --dry-run     # list the runs and their count
     bash run_sweep.sh table1 --envs Hopper-v4 --seeds 1-3 -- --num-steps 128
+    bash run_sweep.sh bias --methods gentmax   # a method: a head (--policy) plus settings
     bash run_sweep.sh table1 --backend ray --address HEAD:6379 --logdir /shared/runs
     bash run_sweep.sh table1 --pack 1 -j 2     # one trainer process per seed
 
@@ -157,10 +158,10 @@ PRESETS: dict[str, Preset] = {
 
 # Trainer flags that make a run's cell: the sweep sets them, and says which of its options does instead.
 CELL_FLAGS = {
-    "--env": "--envs", "--policy": "--policies", "--seed": "--seeds",
+    "--env": "--envs", "--policy": "--methods", "--seed": "--seeds",
     "--total-timesteps": "--total-timesteps",
     "--sigma-init": "--sigma-inits", "--k": "--ks", "--d-min": "--d-mins",
-    "--ent-coef": "--policies (gentmax is gaussian with ent_coef 0.01)",
+    "--ent-coef": "--methods (gentmax is gaussian with ent_coef 0.01)",
     "--logdir": "--logdir", "--exp-name": "nothing: the sweep names every run",
 }  # fmt: skip
 NAMEABLE = re.compile(r"--[a-z][a-z0-9-]*")
@@ -1053,8 +1054,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--envs", help="comma-separated env ids instead of the preset's")
     p.add_argument(
-        "--policies", help=f"comma-separated methods instead of the preset's; from {', '.join(METHODS)}"
+        "--methods",
+        help="comma-separated methods instead of the preset's (a method: a head, the trainer's --policy, plus "
+        f"settings, as gentmax is gaussian with ent_coef 0.01); from {', '.join(METHODS)}",
     )
+    p.add_argument("--policies", help="the former name of --methods (deprecated: a method is not a --policy)")
     p.add_argument("--seeds", help="seeds instead of the preset's, e.g. 1-3 or 1,4,7")
     for name, what in [("sigma-inits", "sigma_init"), ("ks", "k"), ("d-mins", "d_min")]:
         p.add_argument(f"--{name}", help=f"comma-separated {what} values instead of the preset's")
@@ -1128,8 +1132,11 @@ def refuse_sweep_options(extra: list[str], parser: argparse.ArgumentParser) -> N
 
 def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -> list[RunSpec]:
     preset = PRESETS[args.preset]
-    if args.policies:
-        methods = parse_list(args.policies)
+    if args.policies and not args.methods:
+        log("note: --policies is now --methods (a method: a head, the trainer's --policy, plus settings)")
+        args.methods = args.policies
+    if args.methods:
+        methods = parse_list(args.methods)
         unknown = [m for m in methods if m not in METHODS]
         if unknown:
             raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")

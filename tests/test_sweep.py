@@ -87,10 +87,14 @@ def test_overrides_and_run_names(capsys, tmp_path):
     names = {s.run_id for s in specs}
     assert "Hopper-v4__sa-tgaussian_dmin0.1_T4096__s2" in names
     assert "Swimmer-v4__sa-tgaussian_T4096__s3" in names  # d_min 0.01 is the default: not in the name
+
+    def specs(*argv):
+        return sweep.specs_from_args(sweep.build_parser().parse_args(list(argv)), log=lambda *_: None)
+
     # GEntmax is the gaussian head with ent_coef 0.01; k and d_min don't multiply it.
-    bias = sweep.specs_from_args(
-        sweep.build_parser().parse_args(["bias", "--policies", "gentmax", "--seeds", "1"])
-    )
+    bias = specs("bias", "--methods", "gentmax", "--seeds", "1")
+    # --policies, the former name of --methods, still works (README's and running campaigns' commands)
+    assert specs("bias", "--policies", "gentmax", "--seeds", "1") == bias
     assert len(bias) == 8
     cmd = bias[0].trainer_args(tmp_path)
     assert cmd[cmd.index("--policy") + 1] == "gaussian" and cmd[cmd.index("--ent-coef") + 1] == "0.01"
@@ -108,7 +112,7 @@ def test_shared_runs_have_one_name_across_presets():
 def _sweep(logdir, *extra, env=None, pack=1, **kw):
     """2 methods x seeds 1-2 with the fake trainer; a process per run unless `pack` says otherwise, so that
     the tests written before packs check that --pack 1 is the sweep they were written for."""
-    args = "table1 --envs ToyTarget-v0 --policies gaussian,tgaussian --seeds 1-2 --total-timesteps 256 -j 2"
+    args = "table1 --envs ToyTarget-v0 --methods gaussian,tgaussian --seeds 1-2 --total-timesteps 256 -j 2"
     cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir)]
     cmd += ["--pack", str(pack), *extra]
     env = dict(os.environ, TGPPO_TRAINER=FAKE, **(env or {}))
@@ -150,7 +154,7 @@ def test_resume_skips_complete_reruns_failed_and_interrupted(tmp_path):
 def _slow_sweep(logdir, pack=1, **popen):
     """A sweep of 3 runs on 2 workers whose fake trainers sleep 60 s, returned with the trainers' pids
     once both workers' trainers are up (with --pack 2: seeds 1-2 in one, seed 3 in the other)."""
-    args = "table1 --envs ToyTarget-v0 --policies gaussian --seeds 1-3 --total-timesteps 256 -j 2"
+    args = "table1 --envs ToyTarget-v0 --methods gaussian --seeds 1-3 --total-timesteps 256 -j 2"
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(logdir), "--pack", str(pack)],
         env=dict(os.environ, TGPPO_TRAINER=FAKE, FAKE_SLEEP="60"),
@@ -183,7 +187,7 @@ def test_ctrl_c_stops_runs_and_they_resume(tmp_path, pack):
     statuses = [_status(tmp_path, f"ToyTarget-v0__gaussian_T256__s{s}") for s in started]
     assert statuses == ["interrupted"] * len(started)
     assert (tmp_path / "ToyTarget-v0__gaussian_T256__s3").exists() == (pack == 2)
-    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3", pack=pack)
+    again = _sweep(tmp_path, "--methods", "gaussian", "--seeds", "1-3", pack=pack)
     assert "3 done, 0 skipped" in again.stdout
 
 
@@ -326,7 +330,7 @@ def test_a_run_of_another_environment_is_not_complete_without_accept_provenance(
     _rewrite_summary(tmp_path, runs["gaussian", 2], provenance=None)  # a run older than the field
     _rewrite_summary(tmp_path, runs["tgaussian", 1], provenance={**HERE, "dirty": True})
     _rewrite_summary(tmp_path, runs["tgaussian", 2], provenance={**HERE, "commit": "0" * 40, "cpu": "x"})
-    dry = ["table1", "--envs", "ToyTarget-v0", "--policies", "gaussian,tgaussian", "--seeds", "1-2",
+    dry = ["table1", "--envs", "ToyTarget-v0", "--methods", "gaussian,tgaussian", "--seeds", "1-2",
            "--total-timesteps", "256", "--pack", "1", "--logdir", str(tmp_path), "--trainer", FAKE,
            "--dry-run"]  # fmt: skip
     differ = (f"3 complete runs differ in provenance: mujoco 3.1.6 (here {HERE_MUJOCO}): 1; dirty tree: 1; "
@@ -406,7 +410,7 @@ def test_trainers_do_not_outlive_a_sweep_killed_with_9(tmp_path, pack):
     for s in (1, 2):
         summary = json.loads((tmp_path / f"ToyTarget-v0__gaussian_T256__s{s}" / "summary.json").read_text())
         assert summary["status"] == "interrupted" and summary["signal"] == "SIGTERM"
-    again = _sweep(tmp_path, "--policies", "gaussian", "--seeds", "1-3", pack=pack)
+    again = _sweep(tmp_path, "--methods", "gaussian", "--seeds", "1-3", pack=pack)
     assert "3 done, 0 skipped" in again.stdout
 
 
@@ -419,7 +423,7 @@ def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path, pack):
     )  # fmt: skip
     try:
         assert "fake trainer" in live.stdout.readline()
-        out = _sweep(tmp_path, "--policies", "gaussian", pack=pack)
+        out = _sweep(tmp_path, "--methods", "gaussian", pack=pack)
         assert out.returncode == 1 and "1 done, 0 skipped, 1 failed" in out.stdout, out.stdout
         assert f"failed: {SPEC.run_id} (a live trainer holds {tmp_path / SPEC.run_id}" in out.stdout
         assert (tmp_path / SPEC.run_id).is_dir() and not (tmp_path / "aside").exists()
@@ -427,11 +431,11 @@ def test_a_rerun_never_moves_the_directory_of_a_live_trainer(tmp_path, pack):
     finally:
         live.terminate()
         live.wait()
-    assert "1 done, 1 skipped" in _sweep(tmp_path, "--policies", "gaussian", pack=pack).stdout
+    assert "1 done, 1 skipped" in _sweep(tmp_path, "--methods", "gaussian", pack=pack).stdout
 
 
 def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
-    base = ["table1", "--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1", "--logdir"]
+    base = ["table1", "--envs", "ToyTarget-v0", "--methods", "gaussian", "--seeds", "1", "--logdir"]
     base.append(str(tmp_path))
     assert sweep.main([*base, "--dry-run", "--", "--num-steps", "128", "--no-anneal-lr"]) == 0
     out = capsys.readouterr().out
@@ -443,7 +447,8 @@ def test_passthrough_arguments_name_the_runs_or_are_refused(capsys, tmp_path):
     for extra, message in [
         (["--sigma-init", "0.3"], ("--sigma-init after `--` is a setting the sweep sets per run: use "
                                   "--sigma-inits")),
-        (["--ent-coef", "0.01"], "use --policies"),
+        (["--ent-coef", "0.01"], "use --methods"),
+        (["--policy", "capg"], "use --methods"),
         (["--exp-name", "x"], "the sweep names every run"),
         (["128"], "cannot name the run for '128'"),
         (["--wrapper", "a/b"], "cannot name the run for --wrapper 'a/b'"),
@@ -561,7 +566,7 @@ def test_pack_must_be_positive(capsys):
 def test_a_packed_sweep_fails_and_resumes_per_seed(tmp_path, capsys):
     """Seeds 1-5 in one process; 2 and 3 fail and 5 diverges: only they are reported and rerun, the
     consecutive 2-3 in one process and 5 in another, with the command of a run without packs."""
-    grid = ["--policies", "gaussian", "--seeds", "1-5"]
+    grid = ["--methods", "gaussian", "--seeds", "1-5"]
     first = _sweep(tmp_path, *grid, pack=5, env={"FAKE_FAIL_SEEDS": "2,3", "FAKE_DIVERGE_SEEDS": "5"})
     assert first.returncode == 1, first.stdout + first.stderr
     assert "5 runs: 0 already complete, 5 to run with 2 workers (1 trainer process of up to 5 seeds)\n" \
@@ -630,7 +635,7 @@ def test_a_seed_whose_directory_cannot_be_cleared_splits_its_pack(tmp_path, monk
 
 
 def test_real_trainer_run_on_toy_task_then_table(tmp_path):
-    args = "table1 --envs ToyTarget-v0 --policies sa-tgaussian --seeds 1 --total-timesteps 512 -j 1"
+    args = "table1 --envs ToyTarget-v0 --methods sa-tgaussian --seeds 1 --total-timesteps 512 -j 1"
     cmd = [sys.executable, str(ROOT / "sweep.py"), *args.split(), "--logdir", str(tmp_path)]
     cmd += ["--", "--num-steps", "128"]  # one tiny rollout per update
     env = {k: v for k, v in os.environ.items() if k != "TGPPO_TRAINER"}
@@ -726,7 +731,7 @@ def _ray_sweep(logdir, *args, env=None, **kw):
 def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, capsys):
     """The real trainer on the toy task as Ray tasks on an existing cluster (--address)."""
     # --pack 1: the real trainer, which does not take --num-seeds until the trainer side of packs is merged.
-    grid = ["--envs", "ToyTarget-v0,NoSuchEnv-v0", "--policies", "gaussian", "--seeds", "1-2", "--pack", "1"]
+    grid = ["--envs", "ToyTarget-v0,NoSuchEnv-v0", "--methods", "gaussian", "--seeds", "1-2", "--pack", "1"]
     first = _ray_sweep(tmp_path, "--address", ray_cluster, *grid, *TINY)
     assert first.returncode == 1, first.stdout + first.stderr
     assert "4 runs: 0 already complete, 4 to run with 2 workers" in first.stdout  # the cluster's 2 CPUs
@@ -761,7 +766,7 @@ def test_ray_backend_runs_resumes_and_reports_like_local(ray_cluster, tmp_path, 
 def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_cluster, tmp_path):
     """Without --address the sweep starts (and stops) a Ray instance of -j CPUs; Ctrl-C cancels
     the tasks, whose trainers write their interrupted summaries, and the next sweep resumes."""
-    grid = ["--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
+    grid = ["--envs", "ToyTarget-v0", "--methods", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
     grid += ["--pack", "1"]  # a task per run: the third is queued when Ctrl-C comes
     cmd = [sys.executable, str(ROOT / "sweep.py"), "table1", *grid, "--backend", "ray", "-j", "2"]
     proc = subprocess.Popen(
@@ -797,7 +802,7 @@ def test_ray_backend_starts_a_local_instance_and_ctrl_c_stops_its_runs(ray_clust
 
 def test_ray_backend_runs_a_task_per_pack(ray_cluster, tmp_path):
     """Seeds 1-2 in one task and 3 in another; seed 2 fails alone and its rerun is a one-seed task."""
-    grid = ["--envs", "ToyTarget-v0", "--policies", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
+    grid = ["--envs", "ToyTarget-v0", "--methods", "gaussian", "--seeds", "1-3", "--total-timesteps", "256"]
     grid += ["--address", ray_cluster, "--pack", "2"]
     # The cluster's workers have this process's environment, not the sweep's: the switch goes in the command.
     first = _ray_sweep(tmp_path, *grid, env={"TGPPO_TRAINER": f"env FAKE_FAIL_SEEDS=2 {FAKE}"})
