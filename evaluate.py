@@ -27,7 +27,7 @@ import torch
 
 import ppo_continuous as pc
 from envs import ConfigError, find_wrapper, make_env
-from policies import make_head
+from policies import head_hyperparameters, make_head
 
 EVAL_SEED_OFFSET = 10_000
 """Evaluation episodes start from the run's seed + 10,000, apart from the training envs' seeds."""
@@ -85,7 +85,8 @@ def _read_json(path: str) -> dict | None:
 
 def load_settings(run_dir: str):
     """The run's Args: args.json, which the trainer writes when the run starts; for older runs the
-    settings in summary.json (env, policy, seed, sigma_init, k, d_min, ...), the rest at their defaults."""
+    settings in summary.json (env, policy, seed, sigma_init, the heads' hyperparameters such as k and d_min,
+    ...), the rest at their defaults."""
     if not os.path.isdir(run_dir):
         raise ConfigError(f"{run_dir} is not a directory: give a run directory, --logdir/<run>")
     settings = _read_json(os.path.join(run_dir, "args.json")) or _read_json(
@@ -104,7 +105,7 @@ def load_settings(run_dir: str):
     args = pc.Args(**{key: value for key, value in settings.items() if key in names})
     try:
         pc.check_args(dataclasses.replace(args, exp_name="", num_seeds=1, track=False))
-        make_head(args.policy, 1, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
+        make_head(args.policy, 1, sigma_init=args.sigma_init, **head_hyperparameters(args))
     except (ConfigError, TypeError, ValueError) as e:
         raise ConfigError(
             f"the settings in {run_dir} are not a run's ({e}): the run's files are damaged"
@@ -117,7 +118,7 @@ def make_agent(args, obs_dim: int, act_dim: int, state: dict):
     of the weights both evaluations use, so that the trainer's --eval-episodes and this script give the
     same figures to the bit (the trainer's live parameters are views into its optimizer's flat buffer,
     where the BLAS may round otherwise)."""
-    head = make_head(args.policy, act_dim, sigma_init=args.sigma_init, k=args.k, d_min=args.d_min)
+    head = make_head(args.policy, act_dim, sigma_init=args.sigma_init, **head_hyperparameters(args))
     agent = pc.Agent(obs_dim, head)
     agent.load_state_dict(state)
     return agent

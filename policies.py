@@ -12,12 +12,19 @@ below with the same interface, so the trainer never asks which head it holds:
     head.log_prob(out, sample), head.entropy(out)      # (B,), summed over action dims
     head.deterministic(out), head.scale(out), head.action_std(out)
 
+A head is registered once (@register_head) and declares what the rest of the project needs to know of
+it as class attributes: its label, colour and README row, whether it is one of Table 1's methods
+(`in_table1`), and its own hyperparameters (`hyperparameters`: SATGaussianHead's k and d_min), which
+become the trainer's flags, the sweep's grid axes, parts of run names and fields of the summary.
+
 The truncated normal itself is `truncated_normal.TruncatedNormal` (re-exported here).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import scipy.special
@@ -45,11 +52,15 @@ __all__ = [
     "GBoundsHead",
     "GaussianHead",
     "Head",
+    "Hyperparameter",
     "LogitHead",
     "SATGaussianHead",
     "TGaussianHead",
     "TruncatedNormal",
+    "head_hyperparameters",
+    "hyperparameters",
     "make_head",
+    "register_head",
 ]
 
 _SQRT2 = math.sqrt(2.0)
@@ -88,6 +99,22 @@ def _clipped_normal_std(loc, scale):
     return var.clamp(min=0).sqrt().to(loc.dtype)
 
 
+@dataclass(frozen=True)
+class Hyperparameter:
+    """A head's own hyperparameter, declared in its class (`hyperparameters = {"k": Hyperparameter(...)}`).
+
+    From the declaration, with no edit elsewhere: the trainer's flag `--NAME` (underscores as dashes: d_min is
+    `--d-min`) and its help; the head's constructor keyword NAME (make_head passes it); the summary's field
+    NAME; the sweep's grid axis `--NAMEs` (`--d-mins`), which multiplies only the heads that declare it; and,
+    away from its default, a run-name part of NAME without underscores and the value (`dmin0.1`), by which
+    the sweep tells the runs apart and the plots read them back.
+    """
+
+    default: float
+    help: str
+    positive: bool = True  # the trainer refuses a value that is not a finite number > 0 (whatever the head)
+
+
 class Head(nn.Module):
     """What every head provides; the trainer uses only this.
 
@@ -106,8 +133,11 @@ class Head(nn.Module):
     draws = ""  # stored sample -> env action, for README's table
     likelihood = ""  # what log_prob is, for README's table
     color = "k"  # in every figure
-    takes_k_dmin = False  # whether eq. 8's k and d_min apply (they then split runs into variants)
-    diagnostic = False  # a diagnostic (GBounds), not one of Table 1's methods
+    in_table1 = (
+        False  # one of Table 1's methods (the table1 presets sweep it, Table 1 has its column); not inherited
+    )
+    hyperparameters: ClassVar[dict[str, Hyperparameter]] = {}  # its own by name (see Hyperparameter)
+    max_sigma_init = math.inf  # --sigma-init must be below it (the table1-sigma1 preset leaves the head out)
     STD_POINTS = 256  # noise values per action dimension of the generic action_std (a sample() call each)
 
     has_log_std = True
@@ -243,8 +273,9 @@ class Head(nn.Module):
 
 HEADS: dict[str, type[Head]] = {}
 """Every head by its --policy name, in the order tables and legends show them. A head is one class,
-registered once with @register_head; the trainer's --policy, the sweep's methods, the plots' labels
-and colours and README's table of heads all follow from this."""
+registered once with @register_head; the trainer's --policy and the flags of its hyperparameters, the
+sweep's methods, presets and grid axes, the plots' labels and colours and README's table of heads all
+follow from this."""
 
 
 def register_head(name: str):
@@ -255,11 +286,41 @@ def register_head(name: str):
             raise TypeError(f"register_head({name!r}) takes a Head subclass, not {cls!r}")
         if name in HEADS and HEADS[name] is not cls:
             raise ValueError(f"a head named {name!r} is already registered ({HEADS[name].__name__})")
+        if not cls.label or any(c.label == cls.label for n, c in HEADS.items() if n != name):
+            raise ValueError(
+                f"{cls.__name__} needs a label of its own (tables and legends name it), not {cls.label!r}"
+            )
+        # A subclass is a head of its own: in Table 1 only if it says so (GBounds, a Gaussian, is not).
+        cls.in_table1 = bool(cls.__dict__.get("in_table1", False))
+        known = hyperparameters()
+        for key, hp in cls.hyperparameters.items():
+            if not (key.isidentifier() and key.replace("_", "").isalnum() and key.islower()):
+                raise ValueError(
+                    f"{cls.__name__}'s hyperparameter {key!r}: a name is lower-case letters, digits, _"
+                )
+            if key in known and known[key] is not hp:  # one flag, one meaning: a subclass shares its parent's
+                raise ValueError(f"{cls.__name__}'s hyperparameter {key!r} is another head's already")
         cls.name = name
         HEADS[name] = cls
         return cls
 
     return register
+
+
+def hyperparameters() -> dict[str, Hyperparameter]:
+    """Every registered head's own hyperparameters by name, in registry order (one entry for a name that
+    heads share, as a subclass shares its parent's): the trainer's flags and the summary's fields."""
+    out = {}
+    for cls in HEADS.values():
+        out.update(cls.hyperparameters)
+    return out
+
+
+def head_hyperparameters(settings) -> dict[str, float]:
+    """{name: value} of every registered head's hyperparameters, read from `settings` (the trainer's Args,
+    or a mapping such as a summary), as make_head takes them and the summary records them."""
+    get = settings.get if isinstance(settings, dict) else lambda key, default: getattr(settings, key, default)
+    return {key: get(key, hp.default) for key, hp in hyperparameters().items()}
 
 
 @register_head("gaussian")
@@ -273,6 +334,7 @@ class GaussianHead(Head):
     draws = "x ~ N(mu, sigma), action clip(x, -1, 1)"
     likelihood = "Gaussian density of the unclipped x (CleanRL)"
     color = "#d62728"
+    in_table1 = True
 
     def params(self, out, log_std):
         return out, ops(out).exp(log_std)
@@ -324,6 +386,7 @@ class CAPGHead(GaussianHead):
     draws = "as gaussian"
     likelihood = "mass of the clipped action: log Phi((l-mu)/sigma) at l, log(1-Phi((u-mu)/sigma)) at u, density inside"
     color = "#ff7f0e"
+    in_table1 = True
 
     def log_prob(self, out, sample):
         sigma = self.sigma(out)
@@ -356,6 +419,8 @@ class BetaHead(Head):
     draws = "z = logit(y), y ~ Beta(alpha, beta), action 2y - 1"
     likelihood = "Beta density of y, formed from z; alpha, beta = softplus(.) + 1"
     color = "#2ca02c"
+    in_table1 = True
+    max_sigma_init = 1 / math.sqrt(3)  # the std of a Beta with alpha, beta >= 1 on [-1, 1] stays below it
 
     has_log_std = False
     noise = "uniform"
@@ -363,9 +428,9 @@ class BetaHead(Head):
 
     def __init__(self, act_dim, sigma_init=0.5):
         super().__init__(act_dim, sigma_init)
-        if sigma_init >= 1 / math.sqrt(3):
+        if sigma_init >= self.max_sigma_init:
             raise ValueError(
-                f"the beta head needs sigma_init < 1/sqrt(3) = {1 / math.sqrt(3):.4f}: with "
+                f"the beta head needs sigma_init < 1/sqrt(3) = {self.max_sigma_init:.4f}: with "
                 f"alpha, beta >= 1 its std on [-1, 1] cannot reach {sigma_init} (use e.g. 0.5)"
             )
         self.n_outputs = 2 * act_dim
@@ -439,6 +504,7 @@ class LogitHead(GaussianHead):
     draws = "x ~ N(mu, sigma), action tanh(x)"
     likelihood = "Gaussian density minus the stable log(1 - tanh(x)^2)"
     color = "#9467bd"
+    in_table1 = True
 
     @staticmethod
     def _log_jac(x):
@@ -648,6 +714,7 @@ class TGaussianHead(Head):
     draws = "a ~ TruncatedNormal(tanh(g), sigma, -1, 1)"
     likelihood = "truncated normal density"
     color = "#5b9bd5"
+    in_table1 = True
 
     adjust = None  # (k, d_min) of eq. 8 for the scale-adjusted subclass
     noise = "uniform"
@@ -705,7 +772,11 @@ class SATGaussianHead(TGaussianHead):
     draws = "as tgaussian with sigma' = sigma d(mu) (`--k 2 --d-min 0.01`)"
     likelihood = "truncated normal density"
     color = "#08306b"
-    takes_k_dmin = True
+    in_table1 = True
+    hyperparameters: ClassVar[dict[str, Hyperparameter]] = {
+        "k": Hyperparameter(K, "exponent k of the scale discount (eq. 8)"),
+        "d_min": Hyperparameter(D_MIN, "discount at the bounds d_min (eq. 8)"),
+    }
 
     def __init__(self, act_dim, sigma_init=0.5, k=K, d_min=D_MIN):
         check_discount_args(k, d_min)
@@ -723,7 +794,6 @@ class GBoundsHead(GaussianHead):
     draws = "x ~ N(mu, sigma), action sign(x): always a bound"
     likelihood = "Gaussian density"
     color = "#7f7f7f"
-    diagnostic = True
 
     def env_action(self, sample):
         return torch.where(sample >= 0, 1.0, -1.0).to(sample.dtype)
@@ -737,15 +807,30 @@ class GBoundsHead(GaussianHead):
         return 2 * torch.sqrt(q * (1 - q))
 
 
-def make_head(name: str, act_dim: int, sigma_init: float = 0.5, k: float = K, d_min: float = D_MIN) -> Head:
+def make_head(name: str, act_dim: int, sigma_init: float = 0.5, **values: float) -> Head:
     """Build a head by name (see HEADS); ValueError listing the names for an unknown one.
-    k and d_min are eq. 8's and only the scale-adjusted head takes them."""
+
+    Args:
+        name: the head's --policy name.
+        act_dim: the number of action dimensions.
+        sigma_init: the initial scale.
+        **values: of registered heads' hyperparameters (e.g. k=2.0, d_min=0.01); the head
+            gets its own (the others' are for other heads: a caller may pass all of head_hyperparameters()),
+            at their defaults where not given. TypeError for a name that no head declares.
+
+    Returns:
+        The head.
+    """
     if name not in HEADS:
         raise ValueError(f"unknown policy {name!r}; choose one of: {', '.join(HEADS)}")
+    unknown = set(values) - set(hyperparameters())
+    if unknown:
+        raise TypeError(
+            f"make_head() got hyperparameters that no head declares: {', '.join(sorted(unknown))}"
+        )
     cls = HEADS[name]
-    if cls.takes_k_dmin:
-        return cls(act_dim, sigma_init=sigma_init, k=k, d_min=d_min)
-    return cls(act_dim, sigma_init=sigma_init)
+    own = {key: values[key] for key in cls.hyperparameters if key in values}
+    return cls(act_dim, sigma_init=sigma_init, **own)
 
 
 def heads_table() -> str:

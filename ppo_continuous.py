@@ -59,7 +59,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from array_ops import ops
 from envs import ConfigError, at_bound, make_env, make_envs
-from policies import HEADS, make_head
+from policies import HEADS, head_hyperparameters, hyperparameters, make_head
 from variants import lock_run_dir
 
 # A packed run's stacked parameters are strided views of the flat buffer (FlatAdam), whose gradients
@@ -84,6 +84,8 @@ Int = Annotated[int, tyro.constructors.PrimitiveConstructorSpec(
 
 @dataclass
 class Args:
+    """The trainer's flags, a field each with its help below it (tyro); the heads' own follow (after the class)."""
+
     exp_name: str = ""
     """the run directory's name under --logdir (default: env__policy__seed__time); sweeps name runs"""
     seed: Int = 1
@@ -115,10 +117,6 @@ class Args:
     policy: Annotated[str, tyro.conf.arg(help=f"the policy head: {', '.join(HEADS)}")] = "gaussian"
     sigma_init: float = 0.5
     """initial scale of the policy distribution (the paper's 0.5; CleanRL's is 1.0)"""
-    k: float = 2.0
-    """exponent k of the scale discount of sa-tgaussian (eq. 8)"""
-    d_min: float = 0.01
-    """discount at the bounds d_min of sa-tgaussian (eq. 8)"""
     total_timesteps: Int = 1000000
     """total timesteps of the experiments"""
     learning_rate: float = 3e-4
@@ -155,6 +153,26 @@ class Args:
     """the target KL divergence threshold"""
 
 
+def with_head_hyperparameters(base: type) -> type:
+    """The Args dataclass `base` with a field for each registered head's own hyperparameters (their
+    declarations, policies.Hyperparameter: sa-tgaussian's k and d_min are --k and --d-min), after its own."""
+    heads = {key: [n for n, cls in HEADS.items() if key in cls.hyperparameters] for key in hyperparameters()}
+    taken = {f.name for f in dataclasses.fields(base)} & set(heads)
+    if taken:
+        raise ValueError(f"head hyperparameters named as the trainer's own flags: {', '.join(sorted(taken))}")
+    fields = [
+        (key, Annotated[float, tyro.conf.arg(help=f"{hp.help} ({', '.join(heads[key])})")], hp.default)
+        for key, hp in hyperparameters().items()
+    ]
+    cls = dataclasses.make_dataclass("Args", fields, bases=(base,))
+    cls.__module__, cls.__doc__ = base.__module__, base.__doc__
+    return cls
+
+
+# The heads' own hyperparameters are flags too, from their classes (policies.Hyperparameter).
+Args = with_head_hyperparameters(Args)
+
+
 def parse_args(argv=None) -> Args:
     """CLI flags from the dataclass fields and their docstrings (tyro, as CleanRL's), named as CleanRL's:
     --total-timesteps, --no-anneal-lr."""
@@ -182,7 +200,8 @@ def check_args(args: Args) -> None:
     for name in ["gamma", "gae_lambda"]:
         if not 0 <= getattr(args, name) <= 1:
             raise ConfigError(f"{flag(name)} must be in [0, 1] (got {getattr(args, name)})")
-    positive = ["learning_rate", "sigma_init", "k", "d_min", "max_grad_norm", "clip_coef"]
+    heads = [key for key, hp in hyperparameters().items() if hp.positive]
+    positive = ["learning_rate", "sigma_init", *heads, "max_grad_norm", "clip_coef"]
     for name in positive + ([] if args.target_kl is None else ["target_kl"]):
         if not 0 < getattr(args, name) < np.inf:
             raise ConfigError(f"{flag(name)} must be a finite number > 0 (got {getattr(args, name)})")
@@ -733,7 +752,7 @@ class RunLog:
         seconds = self.train_seconds or time.time() - self.start_time
         return {
             "env": args.env, "policy": args.policy, "seed": args.seed, "sigma_init": args.sigma_init,
-            "k": args.k, "d_min": args.d_min, "ent_coef": args.ent_coef,
+            **head_hyperparameters(args), "ent_coef": args.ent_coef,
             "total_timesteps": args.total_timesteps,
             "global_step": global_step,
             "final_return": mean_or_none([e["return"] for e in late_episodes]),
@@ -809,8 +828,8 @@ def make_seeds(runs: list[Args], run_dirs: list[str], wandb):
         for a in runs:
             torch.manual_seed(a.seed)
             try:
-                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
-            except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
+                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, **head_hyperparameters(a))
+            except ValueError as e:  # unknown name (the message lists them), a bad sigma_init, k, ...
                 raise ConfigError(str(e)) from e
             agents.append(Agent(obs_dim, head))
         optimizer = FlatAdam(agents, lr=runs[0].learning_rate, eps=1e-5)

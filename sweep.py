@@ -26,6 +26,7 @@ import ctypes
 import functools
 import importlib.metadata
 import importlib.util
+import itertools
 import os
 import re
 import shlex
@@ -36,19 +37,20 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from policies import HEADS, hyperparameters
 from variants import (
     ASIDE_DIR,
-    D_MIN,
     METHODS,
     SIGMA_INIT,
-    USES_K_DMIN,
+    TABLE1_METHODS,
     BadSummary,
-    K,
     incomplete_reason,
     lock_run_dir,
+    own_hyperparameters,
     provenance_differences,
     read_summary,
     same_setting,
@@ -130,40 +132,55 @@ def highdim_tasks(log=note) -> list[str]:
 @dataclass
 class Preset:
     tasks: object  # callable(log) -> list of env ids, resolved only when the preset is used
-    methods: list[str]
+    methods: Sequence[str]  # method slugs (variants.METHODS)
     seeds: list[int]
     sigma_inits: list[float] = field(default_factory=lambda: [SIGMA_INIT])
-    ks: list[float] = field(default_factory=lambda: [K])
-    d_mins: list[float] = field(default_factory=lambda: [D_MIN])
+    # Values of heads' own hyperparameters (policies.Hyperparameter) by name, each an axis of the grid for the
+    # heads that declare it; a hyperparameter not named here stays at its default.
+    grid: dict[str, list[float]] = field(default_factory=dict)
 
 
-TABLE1_METHODS = ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian"]
 TEN_SEEDS = list(range(1, 11))  # MuJoCo results average 10 seeds, high-dim ones 5
 
 PRESETS: dict[str, Preset] = {
+    # Table 1's methods are the heads that say so (in_table1), read from the registry when the preset is used.
     "table1": Preset(mujoco_tasks, TABLE1_METHODS, TEN_SEEDS),
-    # Beta's std cannot exceed 0.5 for alpha, beta > 1, so the paper drops it here.
-    "table1-sigma1": Preset(
-        mujoco_tasks, [m for m in TABLE1_METHODS if m != "beta"], TEN_SEEDS, sigma_inits=[1.0]
-    ),
+    # Beta's std cannot exceed 0.5 for alpha, beta > 1, so the paper drops it here (its max_sigma_init: expand).
+    "table1-sigma1": Preset(mujoco_tasks, TABLE1_METHODS, TEN_SEEDS, sigma_inits=[1.0]),
     "bias": Preset(mujoco_tasks, ["gaussian", "gentmax", "gbounds"], TEN_SEEDS),
-    "ablation-dmin": Preset(mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, d_mins=[0.001, 0.01, 0.1, 0.5, 2.0]),
-    "ablation-k": Preset(mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, ks=[1.0, 2.0, 3.0, 4.0]),
+    "ablation-dmin": Preset(
+        mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, grid={"d_min": [0.001, 0.01, 0.1, 0.5, 2.0]}
+    ),
+    "ablation-k": Preset(mujoco_tasks, ["sa-tgaussian"], TEN_SEEDS, grid={"k": [1.0, 2.0, 3.0, 4.0]}),
     "highdim": Preset(highdim_tasks, ["gaussian", "tgaussian", "sa-tgaussian"], list(range(1, 6))),
 }
+
+
+def flag_of(name: str) -> str:
+    """A hyperparameter's trainer flag, `d_min` -> `--d-min`."""
+    return "--" + name.replace("_", "-")
+
+
+def grid_option(name: str) -> str:
+    """The sweep's option for a hyperparameter's values, `d_min` -> `--d-mins`."""
+    return flag_of(name) + "s"
 
 
 # --------------------------------------------------------------------------- runs
 
 
-# Trainer flags that make a run's cell: the sweep sets them, and says which of its options does instead.
-CELL_FLAGS = {
-    "--env": "--envs", "--policy": "--methods", "--seed": "--seeds",
-    "--total-timesteps": "--total-timesteps",
-    "--sigma-init": "--sigma-inits", "--k": "--ks", "--d-min": "--d-mins",
-    "--ent-coef": "--methods (gentmax is gaussian with ent_coef 0.01)",
-    "--logdir": "--logdir", "--exp-name": "nothing: the sweep names every run",
-}  # fmt: skip
+def cell_flags() -> dict[str, str]:
+    """Trainer flags that make a run's cell (the heads' hyperparameters too): the sweep sets them, and says
+    which of its options does instead."""
+    return {
+        "--env": "--envs", "--policy": "--methods", "--seed": "--seeds",
+        "--total-timesteps": "--total-timesteps", "--sigma-init": "--sigma-inits",
+        **{flag_of(name): grid_option(name) for name in hyperparameters()},
+        "--ent-coef": "--methods (gentmax is gaussian with ent_coef 0.01)",
+        "--logdir": "--logdir", "--exp-name": "nothing: the sweep names every run",
+    }  # fmt: skip
+
+
 NAMEABLE = re.compile(r"--[a-z][a-z0-9-]*")
 NAMEABLE_VALUE = re.compile(r"[A-Za-z0-9.+-]+")
 
@@ -172,11 +189,11 @@ def passthrough_names(extra: list[str]) -> tuple[str, ...]:
     """The run-name parts of the arguments after `--`, sorted by flag (`--num-steps 128` is
     `num-steps128`), so that runs with other trainer settings get other directories; SystemExit for
     an argument that is a cell's setting or that cannot be named."""
-    parts, i = {}, 0
+    parts, i, cell = {}, 0, cell_flags()
     while i < len(extra):
         flag, _, value = extra[i].partition("=")
-        if flag in CELL_FLAGS:
-            raise SystemExit(f"{flag} after `--` is a setting the sweep sets per run: use {CELL_FLAGS[flag]}")
+        if flag in cell:
+            raise SystemExit(f"{flag} after `--` is a setting the sweep sets per run: use {cell[flag]}")
         if not NAMEABLE.fullmatch(flag):
             raise SystemExit(f"cannot name the run for {extra[i]!r} after `--`: pass --flag value pairs")
         if not value and i + 1 < len(extra) and not extra[i + 1].startswith("--"):
@@ -196,17 +213,26 @@ class RunSpec:
     method: str  # a slug of variants.METHODS
     seed: int
     sigma_init: float
-    k: float
-    d_min: float
     total_timesteps: int
     extra: tuple[str, ...] = ()  # trainer arguments after `--`, passed as they are
+    # The method's head's own hyperparameters, ((name, value), ...) in its declaration order. Given as a
+    # mapping: of some of them, the others at their defaults (other heads' are dropped: they do not apply).
+    hyperparameters: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self):
+        given = dict(self.hyperparameters)
+        unknown = set(given) - set(hyperparameters())
+        if unknown:
+            raise ValueError(f"no head has the hyperparameter(s) {', '.join(sorted(unknown))}")
+        own = own_hyperparameters(METHODS[self.method].policy, given)
+        object.__setattr__(self, "hyperparameters", tuple(own.items()))
 
     @property
     def name_pattern(self) -> str:
         """The run ids of this spec's cell, with `{seed}` for the seed: a packed trainer's --exp-name,
         which it formats per seed. Braces of the env id are doubled, so formatting gives them back."""
         variant = variant_name(
-            self.method, self.sigma_init, self.k, self.d_min, self.total_timesteps, DEFAULT_TIMESTEPS
+            self.method, self.sigma_init, dict(self.hyperparameters), self.total_timesteps, DEFAULT_TIMESTEPS
         )
         variant = "_".join([variant, *passthrough_names(list(self.extra))])
         env = self.env.replace("/", "-").replace("{", "{{").replace("}", "}}")
@@ -226,7 +252,7 @@ class RunSpec:
         m = METHODS[self.method]
         return {
             "env": self.env, "policy": m.policy, "seed": self.seed, "total_timesteps": self.total_timesteps,
-            "sigma_init": self.sigma_init, "k": self.k, "d_min": self.d_min, "ent_coef": m.ent_coef,
+            "sigma_init": self.sigma_init, **dict(self.hyperparameters), "ent_coef": m.ent_coef,
         }  # fmt: skip
 
     def trainer_args(self, logdir: Path, num_seeds: int = 1) -> list[str]:
@@ -240,8 +266,7 @@ class RunSpec:
             "--seed", str(self.seed), *packed,
             "--total-timesteps", str(self.total_timesteps),
             "--sigma-init", f"{self.sigma_init:g}",
-            "--k", f"{self.k:g}",
-            "--d-min", f"{self.d_min:g}",
+            *[arg for name, value in self.hyperparameters for arg in (flag_of(name), f"{value:g}")],
             "--ent-coef", f"{m.ent_coef:g}",
             "--logdir", str(logdir),
             "--exp-name", self.name_pattern if packed else self.run_id,
@@ -249,19 +274,29 @@ class RunSpec:
         ]  # fmt: skip
 
 
-def expand(preset: Preset, envs: list[str], total_timesteps: int, extra: tuple = ()) -> list[RunSpec]:
+def expand(
+    preset: Preset, envs: list[str], total_timesteps: int, extra: tuple = (), log=note
+) -> list[RunSpec]:
     """The grid, in an order that finishes whole seeds of all cells first, so a sweep
-    stopped halfway still gives every (task, method) cell some seeds."""
-    specs = []
+    stopped halfway still gives every (task, method) cell some seeds. A head's hyperparameter
+    axes (preset.grid) multiply only the heads that declare them; a sigma_init that a head
+    cannot take (its max_sigma_init) leaves the head out, with a note."""
+    specs, left_out = [], {}
     for seed in preset.seeds:
         for env in envs:
             for method in preset.methods:
-                uses = METHODS[method].policy in USES_K_DMIN
+                cls = HEADS[METHODS[method].policy]
+                own = list(cls.hyperparameters)
+                axes = [preset.grid.get(name, [cls.hyperparameters[name].default]) for name in own]
                 for sigma in preset.sigma_inits:
-                    # k and d_min grids only multiply the head that reads them.
-                    for k in preset.ks if uses else [K]:
-                        for d_min in preset.d_mins if uses else [D_MIN]:
-                            specs.append(RunSpec(env, method, seed, sigma, k, d_min, total_timesteps, extra))
+                    if sigma >= cls.max_sigma_init:
+                        left_out[method, sigma] = cls.max_sigma_init
+                        continue
+                    for values in itertools.product(*axes):
+                        cell = dict(zip(own, values))
+                        specs.append(RunSpec(env, method, seed, sigma, total_timesteps, extra, cell))
+    for (method, sigma), top in left_out.items():
+        log(f"note: leaving out {method} at sigma_init {sigma:g}: its head takes sigma_init < {top:.4g} only")
     return list(dict.fromkeys(specs))  # drop duplicates, keep order
 
 
@@ -1060,8 +1095,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policies", help="the former name of --methods (deprecated: a method is not a --policy)")
     p.add_argument("--seeds", help="seeds instead of the preset's, e.g. 1-3 or 1,4,7")
-    for name, what in [("sigma-inits", "sigma_init"), ("ks", "k"), ("d-mins", "d_min")]:
-        p.add_argument(f"--{name}", help=f"comma-separated {what} values instead of the preset's")
+    p.add_argument("--sigma-inits", help="comma-separated sigma_init values instead of the preset's")
+    for name in hyperparameters():  # the heads' own (policies.Hyperparameter), e.g. --ks, --d-mins
+        heads = ", ".join(n for n, cls in HEADS.items() if name in cls.hyperparameters)
+        p.add_argument(grid_option(name), dest=f"grid_{name}", metavar=f"{name.upper()}S",
+                       help=f"comma-separated {name} values ({heads}) instead of the preset's")  # fmt: skip
     p.add_argument("--total-timesteps", type=int, default=DEFAULT_TIMESTEPS)
     p.add_argument(
         "--logdir", type=Path, default=ROOT / "runs", help="default: runs/ in the repo, shared by all presets"
@@ -1143,13 +1181,15 @@ def specs_from_args(args: argparse.Namespace, extra: list[str] = (), log=note) -
         preset = replace(preset, methods=methods)
     if args.seeds:
         preset = replace(preset, seeds=parse_list(args.seeds, int, "--seeds"))
-    for option, grid in (("sigma_inits", "sigma_inits"), ("ks", "ks"), ("d_mins", "d_mins")):
-        if getattr(args, option):
-            flag = "--" + option.replace("_", "-")
-            preset = replace(preset, **{grid: parse_list(getattr(args, option), float, flag)})
+    if args.sigma_inits:
+        preset = replace(preset, sigma_inits=parse_list(args.sigma_inits, float, "--sigma-inits"))
+    for name in hyperparameters():
+        text = getattr(args, f"grid_{name}", None)
+        if text:
+            preset = replace(preset, grid={**preset.grid, name: parse_list(text, float, grid_option(name))})
     passthrough_names(list(extra))  # refuses what it cannot name, before any run starts
     envs = parse_list(args.envs) if args.envs else preset.tasks(log)
-    return expand(preset, envs, args.total_timesteps, tuple(extra))
+    return expand(preset, envs, args.total_timesteps, tuple(extra), log)
 
 
 def _raise_interrupt(signum, frame):

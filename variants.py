@@ -1,9 +1,12 @@
 """The methods of the paper's experiments, as names the sweep and the plots share.
 
-A method is a trainer head (`--policy`) plus the hyperparameters that make it that
-method: GEntmax is the gaussian head with ent_coef 0.01 (paper, "Impact of Boundary
-Action Bias"). The sweep turns a method slug into trainer flags; the plots turn a
-run's summary.json back into the same method, so both read this one table.
+A head is what the trainer's `--policy` names (policies.HEADS); a method is a head plus the
+settings that make it that method, what the sweep's `--methods` names: every head is a method of
+its own, and GEntmax is the gaussian head with ent_coef 0.01 (paper, "Impact of Boundary Action
+Bias"). A method's runs are told apart by its head's own hyperparameters (policies.Hyperparameter:
+sa-tgaussian's k and d_min), its variants. The sweep turns a method slug and a variant into
+trainer flags and a run name; the plots turn a run's summary.json back into the same method and
+variant, so both read these definitions, which come from the head registry.
 
 They also share what a run directory says about its run (the trainer writes it):
 - summary.json's `status`: complete (every update ran, nothing went non-finite), diverged (an
@@ -23,15 +26,14 @@ import fcntl
 import json
 import os
 from collections.abc import Mapping, Sequence
-from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from pathlib import Path
 
 from policies import HEADS
-from scale_adjust import D_MIN, K
+from policies import hyperparameters as registered_hyperparameters
 
-# Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5,
-# SA-TGaussian k = 2, d_min = 0.01, entropy coefficient 0 as in CleanRL.
+# Defaults of the paper's main experiments (Experimental Setup): sigma_init 0.5, entropy coefficient 0
+# as in CleanRL; a head's own hyperparameters (SA-TGaussian's k = 2, d_min = 0.01) are in its class.
 SIGMA_INIT = 0.5
 ENT_COEF = 0.0
 GENTMAX_ENT_COEF = 0.01
@@ -39,7 +41,7 @@ GENTMAX_ENT_COEF = 0.01
 
 @dataclass(frozen=True)
 class Method:
-    slug: str  # what --policies takes and run directories are named with
+    slug: str  # what the sweep's --methods takes and run directories are named with
     label: str  # what tables and figures print (the paper's spelling)
     policy: str  # the trainer's --policy head
     ent_coef: float = ENT_COEF
@@ -51,15 +53,12 @@ GENTMAX = Method("gentmax", "GEntmax", "gaussian", GENTMAX_ENT_COEF, "#e377c2")
 
 
 def _methods() -> dict[str, Method]:
-    """Table 1's heads in registry order, then GEntmax, then the diagnostic heads (GBounds): the
+    """Table 1's heads (in_table1) in registry order, then GEntmax, then the other heads (GBounds): the
     display order of every table and legend."""
-    heads = [
-        Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if not cls.diagnostic
-    ]
-    diagnostics = [
-        Method(name, cls.label, name, color=cls.color) for name, cls in HEADS.items() if cls.diagnostic
-    ]
-    return {m.slug: m for m in [*heads, GENTMAX, *diagnostics]}
+    heads = {True: [], False: []}
+    for name, cls in HEADS.items():
+        heads[cls.in_table1].append(Method(name, cls.label, name, color=cls.color))
+    return {m.slug: m for m in [*heads[True], GENTMAX, *heads[False]]}
 
 
 class _Live:
@@ -92,17 +91,27 @@ class _LiveSequence(_Live, Sequence):
         return self._make()[i]
 
 
-class _LiveSet(_Live, AbstractSet):
-    pass
-
-
 METHODS: Mapping[str, Method] = _LiveMapping(_methods)
 LABELS: Sequence[str] = _LiveSequence(lambda: [m.label for m in _methods().values()])
-TABLE1_LABELS: Sequence[str] = _LiveSequence(
-    lambda: [cls.label for cls in HEADS.values() if not cls.diagnostic]
-)
-# Only heads that read k and d_min split runs by them; for the others they are ignored.
-USES_K_DMIN: AbstractSet[str] = _LiveSet(lambda: {name for name, cls in HEADS.items() if cls.takes_k_dmin})
+TABLE1_LABELS: Sequence[str] = _LiveSequence(lambda: [cls.label for cls in HEADS.values() if cls.in_table1])
+# Table 1's methods, the heads that say so (Head.in_table1), for the sweep's table1 presets.
+TABLE1_METHODS: Sequence[str] = _LiveSequence(lambda: [name for name, cls in HEADS.items() if cls.in_table1])
+
+
+def own_hyperparameters(policy: str, values: Mapping | None = None) -> dict[str, float]:
+    """The head's own hyperparameters {name: value}, in its declaration order: from `values` (a summary, or
+    any mapping; a name it lacks, as in a run older than the hyperparameter, at its default), or the
+    defaults. A head's runs are split by these only; other heads' values are ignored (they do not apply)."""
+    values = values or {}
+    return {key: float(values.get(key, hp.default)) for key, hp in HEADS[policy].hyperparameters.items()}
+
+
+def hyperparameter_parts(policy: str, values: Mapping) -> list[str]:
+    """Run-name parts of the head's own hyperparameters that differ from their defaults, in declaration
+    order, the name without underscores then the value: `k3`, `dmin0.1`."""
+    own = HEADS[policy].hyperparameters
+    return [f"{key.replace('_', '')}{_num(v)}" for key, v in own_hyperparameters(policy, values).items()
+            if v != own[key].default]  # fmt: skip
 
 
 def method_of(summary: dict) -> Method:
@@ -132,19 +141,26 @@ class Variant:
     label: str
     sigma_init: float
     ent_coef: float
-    k: float | None  # None where the head ignores it
-    d_min: float | None
+    hyperparameters: tuple[tuple[str, float], ...] = ()  # the head's own (name, value), own_hyperparameters
+
+    def hyperparameter(self, name: str) -> float | None:
+        """The value of the head's hyperparameter `name`; None for a head that has none of that name."""
+        return dict(self.hyperparameters).get(name)
+
+    @property
+    def at_defaults(self) -> bool:
+        """Whether every hyperparameter of the head is at its default (Table 1's setting)."""
+        defaults = registered_hyperparameters()
+        return all(v == defaults[k].default for k, v in self.hyperparameters)
 
 
 def variant_of(summary: dict) -> Variant:
     m = method_of(summary)
-    uses = m.policy in USES_K_DMIN
     return Variant(
         label=m.label,
         sigma_init=float(summary["sigma_init"]),
         ent_coef=float(summary.get("ent_coef", 0.0)),
-        k=float(summary["k"]) if uses else None,
-        d_min=float(summary["d_min"]) if uses else None,
+        hyperparameters=tuple(own_hyperparameters(m.policy, summary).items()),
     )
 
 
@@ -153,10 +169,11 @@ def _num(x: float) -> str:
 
 
 def variant_name(
-    slug: str, sigma_init: float, k: float, d_min: float, total_timesteps: int, default_timesteps: int
+    slug: str, sigma_init: float, values: Mapping, total_timesteps: int, default_timesteps: int
 ) -> str:
     """Run-directory name part for a method and its settings: the slug plus only the
-    settings that differ from the paper's defaults (e.g. `sa-tgaussian_dmin0.1`).
+    settings that differ from the paper's defaults (e.g. `sa-tgaussian_dmin0.1`); of the
+    hyperparameter `values`, the head's own (hyperparameter_parts).
 
     Naming by value means one configuration has one directory whichever preset asks
     for it, so presets sharing a logdir share runs (ablation-k's k=2 is table1's
@@ -166,11 +183,7 @@ def variant_name(
     parts = [slug]
     if sigma_init != SIGMA_INIT:
         parts.append(f"sig{_num(sigma_init)}")
-    if m.policy in USES_K_DMIN:
-        if k != K:
-            parts.append(f"k{_num(k)}")
-        if d_min != D_MIN:
-            parts.append(f"dmin{_num(d_min)}")
+    parts += hyperparameter_parts(m.policy, values)
     if total_timesteps != default_timesteps:
         parts.append(f"T{total_timesteps}")
     return "_".join(parts)

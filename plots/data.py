@@ -7,7 +7,8 @@ Whatever cannot be used is reported with its path, never dropped without a word:
 malformed summary or CSV row, non-finite values, a second copy of one run.
 
 A run's identity is its env id with the version (Pusher-v4 and Pusher-v5 are different tasks),
-its method variant (head, ent_coef, k, d_min, and the trainer settings the sweep passes through
+its method variant (head, ent_coef, the head's own hyperparameters such as SA-TGaussian's k and d_min,
+and the trainer settings the sweep passes through
 after `--`, read back from the run's name), total_timesteps, sigma_init and the seed. Runs that
 differ in anything but the seed are never averaged together: the table and the figures draw them
 apart or refuse them (MixedRuns, one line naming the field, its values and the fix).
@@ -27,14 +28,13 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from policies import hyperparameters
 from variants import (
     ASIDE_DIR,
-    D_MIN,
     SIGMA_INIT,
-    USES_K_DMIN,
     BadSummary,
-    K,
     Variant,
+    hyperparameter_parts,
     incomplete_reason,
     method_of,
     read_summary,
@@ -91,9 +91,10 @@ def parse_list(text: str, cast=str) -> list:
 
 def trainer_settings(summary: dict, name: str) -> tuple[str, ...]:
     """The trainer settings a sweep passed through after `--`, read back from the run's name, which
-    sweep.RunSpec.name_pattern makes `{env}__{slug}[_sig.][_k.][_dmin.][_T.][_{flag}{value}...]__s{seed}`:
+    sweep.RunSpec.name_pattern makes `{env}__{slug}[_sig.][_k.][_dmin.][_T.][_{flag}{value}...]__s{seed}`
+    (k, dmin: the head's own hyperparameters away from their defaults, variants.hyperparameter_parts):
     `HalfCheetah-v4__gaussian_num-steps128__s1` -> ("num-steps128",). The cell's own settings
-    (sigma_init, k, d_min, total_timesteps) are in the summary and are not repeated here. A name of
+    (sigma_init, the head's hyperparameters, total_timesteps) are in the summary and are not repeated here. A name of
     another form (a run made by hand, the trainer's default name) gives (): nothing is known."""
     env = str(summary["env"]).replace("/", "-")
     prefix, suffix = f"{env}__", f"__s{summary['seed']}"
@@ -108,11 +109,7 @@ def trainer_settings(summary: dict, name: str) -> tuple[str, ...]:
     cell = [f"T{int(summary['total_timesteps'])}"]  # only where it is not the sweep's default budget
     if float(summary["sigma_init"]) != SIGMA_INIT:
         cell.append(f"sig{float(summary['sigma_init']):g}")
-    if m.policy in USES_K_DMIN:
-        if float(summary["k"]) != K:
-            cell.append(f"k{float(summary['k']):g}")
-        if float(summary["d_min"]) != D_MIN:
-            cell.append(f"dmin{float(summary['d_min']):g}")
+    cell += hyperparameter_parts(m.policy, summary)
     for part in cell:
         if part in rest:
             rest.remove(part)
@@ -285,11 +282,12 @@ def left_out_lines(runs: list[Run], most: int = 20) -> list[str]:
 
 
 def is_main_setting(v: Variant, sigma_init: float = SIGMA_INIT) -> bool:
-    """The setting of Table 1 / Fig. 5, 7, 8: SA-TGaussian at k=2, d_min=0.01, no
-    entropy bonus except GEntmax's own; ablation runs are other settings."""
+    """The setting of Table 1 / Fig. 5, 7, 8: every head's hyperparameters at their defaults
+    (SA-TGaussian at k=2, d_min=0.01), no entropy bonus except GEntmax's own; ablation runs are
+    other settings."""
     if v.sigma_init != sigma_init:
         return False
-    if v.k is not None and (v.k != K or v.d_min != D_MIN):
+    if not v.at_defaults:
         return False
     return v.label == "GEntmax" or v.ent_coef == 0.0
 
@@ -305,22 +303,33 @@ def _counted(counts: Counter, unit: str = "") -> str:
 
 # The identity of a cell's runs (all but the seed): field, value of a run, and how to choose one.
 NARROWER = "give a directory that holds one of them"
-IDENTITY = (
-    ("env", lambda r: r.env, NARROWER),
-    ("method", lambda r: r.label, NARROWER),
-    ("sigma_init", lambda r: f"{r.variant.sigma_init:g}", NARROWER),
-    ("ent_coef", lambda r: f"{r.variant.ent_coef:g}", NARROWER),
-    ("k", lambda r: "-" if r.variant.k is None else f"{r.variant.k:g}", NARROWER),
-    ("d_min", lambda r: "-" if r.variant.d_min is None else f"{r.variant.d_min:g}", NARROWER),
-    ("trainer settings", lambda r: " ".join(r.settings) or "none", NARROWER),
-    ("total_timesteps", lambda r: str(r.total_timesteps), "choose one with --total-timesteps N"),
-)
+
+
+def _hyperparameter(name):
+    def value(r):
+        v = r.variant.hyperparameter(name)
+        return "-" if v is None else f"{v:g}"
+
+    return value
+
+
+def identity() -> tuple:
+    """(field, value of a run, fix) of everything but the seed, the heads' hyperparameters included."""
+    return (
+        ("env", lambda r: r.env, NARROWER),
+        ("method", lambda r: r.label, NARROWER),
+        ("sigma_init", lambda r: f"{r.variant.sigma_init:g}", NARROWER),
+        ("ent_coef", lambda r: f"{r.variant.ent_coef:g}", NARROWER),
+        *((name, _hyperparameter(name), NARROWER) for name in hyperparameters()),
+        ("trainer settings", lambda r: " ".join(r.settings) or "none", NARROWER),
+        ("total_timesteps", lambda r: str(r.total_timesteps), "choose one with --total-timesteps N"),
+    )
 
 
 def check_one_cell(runs, where: str) -> None:
-    """MixedRuns unless the runs differ only in their seed (IDENTITY) and were made with one mujoco
+    """MixedRuns unless the runs differ only in their seed (identity()) and were made with one mujoco
     major version (where recorded): such runs are seeds of one cell and may be averaged."""
-    for name, value, fix in IDENTITY:
+    for name, value, fix in identity():
         counts = Counter(value(r) for r in runs)
         if len(counts) > 1:
             raise MixedRuns(f"{where} mixes runs of {name} {_counted(counts)}: {fix}")

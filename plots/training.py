@@ -28,7 +28,8 @@ from plots.data import (
     mean_se,
     seed_curves,
 )
-from variants import D_MIN, LABELS, SIGMA_INIT, TABLE1_LABELS, K
+from scale_adjust import D_MIN, K
+from variants import LABELS, SIGMA_INIT, TABLE1_LABELS
 
 BIAS_LABELS = ["Gaussian", "GEntmax", "GBounds"]
 HIGHDIM_LABELS = ["Gaussian", "TGaussian", "SA-TGaussian"]
@@ -205,17 +206,19 @@ def param_sweep(runs, param: str, fixed: dict, name: str, out, sigma_init, log):
         if r.label == "SA-TGaussian"
         and r.variant.sigma_init == sigma_init
         and r.variant.ent_coef == 0
-        and all(getattr(r.variant, k) == v for k, v in fixed.items())
+        and all(r.variant.hyperparameter(k) == v for k, v in fixed.items())
     ]
     tasks = [
         (t, title)
         for t, title in panels(sel, name)
-        if len({getattr(r.variant, param) for r in sel if panel_of(r) == t}) > 1
+        if len({r.variant.hyperparameter(param) for r in sel if panel_of(r) == t}) > 1
     ]
     if not tasks:
         log(f"{name}: no task has SA-TGaussian runs at two or more {param} values, skipped")
         return []
-    points = cells_of(sel, lambda r: getattr(r.variant, param), name, dict(tasks), lambda v: f"{param} {v:g}")
+    points = cells_of(
+        sel, lambda r: r.variant.hyperparameter(param), name, dict(tasks), lambda v: f"{param} {v:g}"
+    )
     fig, axes = style.subplots(len(tasks))
     for ax, (task, title) in zip(axes, tasks):
         cells = {v: rs for (t, v), rs in points.items() if t == task}

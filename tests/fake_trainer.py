@@ -22,6 +22,7 @@ from pathlib import Path
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 from synthetic_runs import write_run
 
+from policies import hyperparameters
 from sweep import here_provenance
 from variants import lock_run_dir
 
@@ -31,14 +32,16 @@ for flag in ["--env", "--policy", "--logdir", "--exp-name"]:
 for flag in ["--seed", "--total-timesteps"]:
     p.add_argument(flag, type=int)
 p.add_argument("--num-seeds", type=int, default=1)
-for flag in ["--sigma-init", "--k", "--d-min", "--ent-coef"]:
+for flag in ["--sigma-init", "--ent-coef"]:
     p.add_argument(flag, type=float)
+for name, hp in hyperparameters().items():  # the heads' own, at their defaults unless given, as the trainer
+    p.add_argument("--" + name.replace("_", "-"), type=float, default=hp.default)
 a, _ = p.parse_known_args()
 if a.num_seeds > 1 and "{seed}" not in a.exp_name:
     sys.exit(f"error: --num-seeds {a.num_seeds} needs {{seed}} in --exp-name, got {a.exp_name!r}")
 seeds = range(a.seed, a.seed + a.num_seeds)
 runs = {s: Path(a.logdir) / (a.exp_name.format(seed=s) if a.num_seeds > 1 else a.exp_name) for s in seeds}
-FIELDS = ["env", "policy", "sigma_init", "k", "d_min", "ent_coef", "total_timesteps"]
+FIELDS = ["env", "policy", "sigma_init", *hyperparameters(), "ent_coef", "total_timesteps"]
 kw = {k: getattr(a, k) for k in FIELDS}
 kw["num_seeds"] = a.num_seeds
 patch = os.environ.get("FAKE_PROVENANCE", "{}")

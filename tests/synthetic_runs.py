@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from policies import head_hyperparameters
 from sweep import DEFAULT_TIMESTEPS, RunSpec
 from variants import METHODS
 
@@ -26,16 +27,19 @@ def write_run(
     policy: str,
     seed: int,
     sigma_init=0.5,
-    k=2.0,
-    d_min=0.01,
     ent_coef=0.0,
     total_timesteps=2048,
     status="complete",
     base_return=100.0,
     **extra,
 ) -> Path:
-    """One run's files; `extra` goes into summary.json (e.g. a diverged run's `diverged`)."""
-    rng = np.random.default_rng(abs(hash((env, policy, seed, sigma_init, k, d_min, ent_coef))) % 2**32)
+    """One run's files; `extra` goes into summary.json (e.g. a diverged run's `diverged`), the heads'
+    hyperparameters (k=3.0) among the settings, as the trainer writes them: every head's, at their
+    defaults where not given."""
+    hyperparameters = head_hyperparameters(extra)
+    extra = {key: value for key, value in extra.items() if key not in hyperparameters}
+    settings = (env, policy, seed, sigma_init, *hyperparameters.values(), ent_coef)
+    rng = np.random.default_rng(abs(hash(settings)) % 2**32)
     run_dir.mkdir(parents=True, exist_ok=True)
     steps = np.linspace(total_timesteps / 8, total_timesteps, 8).astype(int)
     abar = np.clip(0.3 * np.linspace(0.5, 1, len(steps)) + rng.normal(0, 0.02, len(steps)), 0, 1)
@@ -57,8 +61,7 @@ def write_run(
         "policy": policy,
         "seed": seed,
         "sigma_init": sigma_init,
-        "k": k,
-        "d_min": d_min,
+        **hyperparameters,
         "ent_coef": ent_coef,
         "total_timesteps": total_timesteps,
         "global_step": total_timesteps if status == "complete" else total_timesteps // 2,
@@ -95,11 +98,10 @@ def write_spec(root: Path, spec: RunSpec, base_return=100.0, **extra) -> Path:
         m.policy,
         spec.seed,
         spec.sigma_init,
-        spec.k,
-        spec.d_min,
         m.ent_coef,
         spec.total_timesteps,
         base_return=base_return,
+        **dict(spec.hyperparameters),
         **extra,
     )
 
@@ -110,15 +112,19 @@ def make_run_set(root: Path, seeds=(1, 2, 3), tasks=("HalfCheetah-v4", "Hopper-v
     for seed in seeds:
         for env in tasks:
             for m in ["gaussian", "capg", "beta", "logit", "tgaussian", "sa-tgaussian", "gentmax", "gbounds"]:
-                specs.append(RunSpec(env, m, seed, 0.5, 2.0, 0.01, DEFAULT_TIMESTEPS))
+                specs.append(RunSpec(env, m, seed, 0.5, DEFAULT_TIMESTEPS))
             for m in ["gaussian", "sa-tgaussian"]:
-                specs.append(RunSpec(env, m, seed, 1.0, 2.0, 0.01, DEFAULT_TIMESTEPS))
+                specs.append(RunSpec(env, m, seed, 1.0, DEFAULT_TIMESTEPS))
             specs += [
-                RunSpec(env, "sa-tgaussian", seed, 0.5, 2.0, d, DEFAULT_TIMESTEPS) for d in (0.001, 0.1)
+                RunSpec(env, "sa-tgaussian", seed, 0.5, DEFAULT_TIMESTEPS, hyperparameters={"d_min": d})
+                for d in (0.001, 0.1)
             ]
-            specs += [RunSpec(env, "sa-tgaussian", seed, 0.5, k, 0.01, DEFAULT_TIMESTEPS) for k in (1.0, 3.0)]
+            specs += [
+                RunSpec(env, "sa-tgaussian", seed, 0.5, DEFAULT_TIMESTEPS, hyperparameters={"k": k})
+                for k in (1.0, 3.0)
+            ]
         for m in ["gaussian", "tgaussian", "sa-tgaussian"]:
-            specs.append(RunSpec("dm_control/dog-walk-v0", m, seed, 0.5, 2.0, 0.01, DEFAULT_TIMESTEPS))
+            specs.append(RunSpec("dm_control/dog-walk-v0", m, seed, 0.5, DEFAULT_TIMESTEPS))
     for i, s in enumerate(dict.fromkeys(specs)):
         m = METHODS[s.method]
         write_run(
@@ -127,10 +133,9 @@ def make_run_set(root: Path, seeds=(1, 2, 3), tasks=("HalfCheetah-v4", "Hopper-v
             m.policy,
             s.seed,
             s.sigma_init,
-            s.k,
-            s.d_min,
             m.ent_coef,
             base_return=100.0 + 10 * (i % 7),
+            **dict(s.hyperparameters),
         )
     # One interrupted run, which every reader must leave out.
     write_run(root / "Hopper-v4__gaussian__s9", "Hopper-v4", "gaussian", 9, status="interrupted")

@@ -234,7 +234,7 @@ def test_a_seeds_numbers_do_not_depend_on_its_pack(tmp_path):
     alone = packed(tmp_path / "alone", seed=3, exp_name="s{seed}", **HOPPER)
     pair = packed(tmp_path / "pair", seed=2, num_seeds=2, exp_name="s{seed}", **HOPPER)[1]
     five = packed(tmp_path / "five", seed=1, num_seeds=5, exp_name="s{seed}", **HOPPER)[2]
-    spec = sweep.RunSpec("Hopper-v4", "gaussian", 3, 0.5, 2.0, 0.01, HOPPER["total_timesteps"],
+    spec = sweep.RunSpec("Hopper-v4", "gaussian", 3, 0.5, HOPPER["total_timesteps"],
                          ("--num-steps", "512", "--num-minibatches", "4", "--update-epochs", "2"))  # fmt: skip
     specs = [sweep.replace(spec, seed=s) for s in (1, 2, 3)]
     remainder = sweep.make_packs(specs, 2)[-1]

@@ -12,6 +12,7 @@ from scipy import stats
 from synthetic_runs import make_run_set, provenance, write_run, write_spec
 
 from plots import analytic, data, make_figures, table1, training
+from policies import HEADS
 from sweep import DEFAULT_TIMESTEPS, RunSpec, passthrough_names
 from variants import LABELS, METHODS, method_label
 
@@ -93,11 +94,11 @@ def test_iqm_ci_is_stratified_and_brackets_the_point():
 
 
 def test_method_labels_cover_every_method():
+    """A run's summary names its method; the labels are the methods', one each: every head's and GEntmax."""
     for m in METHODS.values():
         assert method_label({"policy": m.policy, "ent_coef": m.ent_coef}) == m.label
-    assert sorted(LABELS) == sorted(
-        ["Gaussian", "CAPG", "Beta", "Logit", "TGaussian", "SA-TGaussian", "GEntmax", "GBounds"]
-    )
+    assert list(LABELS) == [m.label for m in METHODS.values()] and len(set(LABELS)) == len(LABELS)
+    assert set(LABELS) == {cls.label for cls in HEADS.values()} | {METHODS["gentmax"].label}
 
 
 @pytest.fixture(scope="module")
@@ -345,11 +346,9 @@ def test_malformed_csv_rows_and_non_finite_or_empty_files_are_reported(tmp_path)
 # --------------------------------------------------------------------------- a run's identity
 
 
-def _spec(env="HalfCheetah-v4", method="gaussian", seed=1, total_timesteps=300_000, extra=(), **kw):
-    settings = {"sigma_init": 0.5, "k": 2.0, "d_min": 0.01, **kw}
-    return RunSpec(
-        env, method, seed, settings["sigma_init"], settings["k"], settings["d_min"], total_timesteps, extra
-    )
+def _spec(env="HalfCheetah-v4", method="gaussian", seed=1, total_timesteps=300_000, extra=(), sigma_init=0.5,
+          **hyperparameters):  # fmt: skip
+    return RunSpec(env, method, seed, sigma_init, total_timesteps, extra, hyperparameters)
 
 
 def _csv_rows(path):

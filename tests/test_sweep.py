@@ -221,7 +221,7 @@ def test_a_diverged_run_is_kept_a_sigterm_killed_one_redone(tmp_path):
     assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
 
 
-SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
+SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 256)
 GOOD = {**SPEC.settings(), "status": "complete", "global_step": 256, "final_return": -3.0,
         "final_abar": 0.1, "final_action_std": 0.4}  # fmt: skip
 
@@ -358,7 +358,7 @@ def test_a_run_of_another_environment_is_not_complete_without_accept_provenance(
     assert "0 done, 4 skipped" in _sweep(tmp_path).stdout
     # A diverged run is kept only with this environment's provenance, too.
     _rewrite_summary(tmp_path, runs["gaussian", 1], status="diverged", provenance={**HERE, "dirty": True})
-    spec = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 2.0, 0.01, 256)
+    spec = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 256)
     rules = sweep.Resume(HERE)
     assert sweep.run_state(tmp_path, spec, rules).reason == "provenance differs: dirty tree"
     assert (

@@ -11,7 +11,7 @@ import sweep
 
 
 def spec(seed: int, steps: int = 1000) -> sweep.RunSpec:
-    return sweep.RunSpec("ToyTarget-v0", "gaussian", seed, 0.5, 2.0, 0.01, steps)
+    return sweep.RunSpec("ToyTarget-v0", "gaussian", seed, 0.5, steps)
 
 
 def result(seed: int, status: str, seconds: float, steps: int = 1000) -> sweep.Result:
@@ -193,7 +193,7 @@ def test_pack_time_estimates(tmp_path):
     assert times.seconds(pack(8)) == pytest.approx(10 * scale(8, 4) * 1.2 + 30)
     assert times.seconds(pack(2, 2000)) == pytest.approx(20 * scale(2, 4) * 1.2 + 30)
     # Another env's runs say nothing of this one's; incomplete runs, or ones without seconds, nothing.
-    other = sweep.Pack((sweep.RunSpec("Hopper-v4", "gaussian", 1, 0.5, 2.0, 0.01, 1000),))
+    other = sweep.Pack((sweep.RunSpec("Hopper-v4", "gaussian", 1, 0.5, 1000),))
     assert times.seconds(other) == pytest.approx(1000 * 500e-6 * 1.2 + 30)
     write_run(tmp_path / "x", "ToyTarget-v0", "gaussian", 5, total_timesteps=1000, status="failed",
               seconds={"rollout": 1e6, "env": 0, "update": 0})  # fmt: skip
