@@ -57,8 +57,9 @@ import tyro
 from torch import nn
 from torch.utils.tensorboard import SummaryWriter
 
+from array_ops import ops
 from envs import ConfigError, at_bound, make_env, make_envs
-from policies import HEADS, make_head
+from policies import HEADS, head_hyperparameters, hyperparameters, make_head
 from variants import lock_run_dir
 
 # A packed run's stacked parameters are strided views of the flat buffer (FlatAdam), whose gradients
@@ -83,6 +84,8 @@ Int = Annotated[int, tyro.constructors.PrimitiveConstructorSpec(
 
 @dataclass
 class Args:
+    """The trainer's flags, a field each with its help below it (tyro); the heads' own follow (after the class)."""
+
     exp_name: str = ""
     """the run directory's name under --logdir (default: env__policy__seed__time); sweeps name runs"""
     seed: Int = 1
@@ -114,10 +117,6 @@ class Args:
     policy: Annotated[str, tyro.conf.arg(help=f"the policy head: {', '.join(HEADS)}")] = "gaussian"
     sigma_init: float = 0.5
     """initial scale of the policy distribution (the paper's 0.5; CleanRL's is 1.0)"""
-    k: float = 2.0
-    """exponent k of the scale discount of sa-tgaussian (eq. 8)"""
-    d_min: float = 0.01
-    """discount at the bounds d_min of sa-tgaussian (eq. 8)"""
     total_timesteps: Int = 1000000
     """total timesteps of the experiments"""
     learning_rate: float = 3e-4
@@ -154,6 +153,26 @@ class Args:
     """the target KL divergence threshold"""
 
 
+def with_head_hyperparameters(base: type) -> type:
+    """The Args dataclass `base` with a field for each registered head's own hyperparameters (their
+    declarations, policies.Hyperparameter: sa-tgaussian's k and d_min are --k and --d-min), after its own."""
+    heads = {key: [n for n, cls in HEADS.items() if key in cls.hyperparameters] for key in hyperparameters()}
+    taken = {f.name for f in dataclasses.fields(base)} & set(heads)
+    if taken:
+        raise ValueError(f"head hyperparameters named as the trainer's own flags: {', '.join(sorted(taken))}")
+    fields = [
+        (key, Annotated[float, tyro.conf.arg(help=f"{hp.help} ({', '.join(heads[key])})")], hp.default)
+        for key, hp in hyperparameters().items()
+    ]
+    cls = dataclasses.make_dataclass("Args", fields, bases=(base,))
+    cls.__module__, cls.__doc__ = base.__module__, base.__doc__
+    return cls
+
+
+# The heads' own hyperparameters are flags too, from their classes (policies.Hyperparameter).
+Args = with_head_hyperparameters(Args)
+
+
 def parse_args(argv=None) -> Args:
     """CLI flags from the dataclass fields and their docstrings (tyro, as CleanRL's), named as CleanRL's:
     --total-timesteps, --no-anneal-lr."""
@@ -181,7 +200,8 @@ def check_args(args: Args) -> None:
     for name in ["gamma", "gae_lambda"]:
         if not 0 <= getattr(args, name) <= 1:
             raise ConfigError(f"{flag(name)} must be in [0, 1] (got {getattr(args, name)})")
-    positive = ["learning_rate", "sigma_init", "k", "d_min", "max_grad_norm", "clip_coef"]
+    heads = [key for key, hp in hyperparameters().items() if hp.positive]
+    positive = ["learning_rate", "sigma_init", *heads, "max_grad_norm", "clip_coef"]
     for name in positive + ([] if args.target_kl is None else ["target_kl"]):
         if not 0 < getattr(args, name) < np.inf:
             raise ConfigError(f"{flag(name)} must be a finite number > 0 (got {getattr(args, name)})")
@@ -247,9 +267,37 @@ def layer_init(layer, std=SQRT2, bias_const=0.0):
     return layer
 
 
+def mlp(x, layers, linear):
+    """CleanRL's 64-64 tanh network, the one definition of its math: tanh(tanh(x W1' + b1) W2' + b2) W3' + b3.
+
+    For torch tensors or numpy arrays (array_ops), one network or S of them (a leading seed axis), so that
+    training, the rollout and evaluation compute one function. `layers` are the three (weight, bias) pairs as
+    `linear(x, w, b)` takes them; each path keeps its own product, because the kernel and the layout of the
+    weights it reads decide the rounding: F.linear on an Agent's own (out, in) weights (evaluation,
+    MLP.forward), batched products on the flat buffer's (S, out, in) views (training, PackedMLP.linear),
+    numpy's matmul on transposed views of the live weights (the rollout and stochastic evaluation,
+    numpy_forward)."""
+    tanh = ops(x).tanh
+    (w1, b1), (w2, b2), (w3, b3) = layers
+    return linear(tanh(linear(tanh(linear(x, w1, b1)), w2, b2)), w3, b3)
+
+
+def numpy_linear(x, w, b):
+    """x w + b in numpy, w the transposed view (in, out), or (S, in, out), of a layer's weight."""
+    return x @ w + b
+
+
+def numpy_forward(layers):
+    """mlp in numpy on views of the live weights (they move with every optimizer step, and the rollout reads
+    them as they are for it): at the rollout's batch of one torch's per-op overhead (~1.5 us an op on this
+    CPU, array_ops) is most of the cost, ~35 us against ~8 us."""
+    views = [(w.detach().numpy().swapaxes(-1, -2), b.detach().numpy()) for w, b in layers]
+    return lambda x: mlp(x, views, numpy_linear)
+
+
 class MLP(nn.Module):
-    """CleanRL's 64-64 tanh network with orthogonal init. The forward calls the layers' functions, not
-    the three Linear modules as nn.Sequential would, which costs ~15 us more per call here."""
+    """CleanRL's 64-64 tanh network with orthogonal init (its math: mlp). The forward calls the layers'
+    functions, not the three Linear modules as nn.Sequential would, which costs ~15 us more per call here."""
 
     def __init__(self, in_dim: int, out_dim: int, out_std: float):
         super().__init__()
@@ -257,19 +305,15 @@ class MLP(nn.Module):
         self.l2 = layer_init(nn.Linear(64, 64))
         self.l3 = layer_init(nn.Linear(64, out_dim), std=out_std)
 
+    def layers(self):
+        return [(layer.weight, layer.bias) for layer in (self.l1, self.l2, self.l3)]
+
     def numpy_forward(self):
-        """The same forward in numpy, on views of the live weights, for the rollout's batch of one: there
-        torch's per-op overhead (~1.5 us an op on this CPU, array_ops) is most of the cost, ~35 us against ~8 us."""
-        (w1, b1), (w2, b2), (w3, b3) = [
-            (layer.weight.detach().numpy().T, layer.bias.detach().numpy())
-            for layer in (self.l1, self.l2, self.l3)
-        ]
-        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+        """forward in numpy (numpy_forward), for a batch of one."""
+        return numpy_forward(self.layers())
 
     def forward(self, x):
-        x = torch.tanh(F.linear(x, self.l1.weight, self.l1.bias))
-        x = torch.tanh(F.linear(x, self.l2.weight, self.l2.bias))
-        return F.linear(x, self.l3.weight, self.l3.bias)
+        return mlp(x, self.layers(), F.linear)
 
 
 class Agent(nn.Module):
@@ -377,7 +421,8 @@ def batch_one_rounds_otherwise(n_in: int, n_out: int, rows: int, grads: tuple[bo
 
 class PackedMLP:
     """S MLPs of one layout as one: the weights are FlatAdam.stacked's (S, out, in) views of the S modules'
-    parameters, the forward batched matmuls over x of shape (S, N, in) (torch.baddbmm; numpy's matmul).
+    parameters, the forward mlp with batched products over x of shape (S, N, in) (torch.baddbmm, linear;
+    numpy's matmul, numpy_forward).
 
     A lone seed (S = 1) gets the numbers it would get in a pack: a layer whose batch-one product rounds
     otherwise (batch_one_rounds_otherwise) goes through the batched kernel as the first of two, beside
@@ -396,17 +441,11 @@ class PackedMLP:
         return torch.baddbmm(b, x, w.transpose(1, 2))
 
     def __call__(self, x):
-        (w1, b1), (w2, b2), (w3, b3) = self.layers
-        x = torch.tanh(self.linear(x, w1, b1))
-        x = torch.tanh(self.linear(x, w2, b2))
-        return self.linear(x, w3, b3)
+        return mlp(x, self.layers, self.linear)
 
     def numpy_forward(self):
-        """MLP.numpy_forward for the S networks at once (views of the live weights)."""
-        (w1, b1), (w2, b2), (w3, b3) = [
-            (w.detach().numpy().transpose(0, 2, 1), b.detach().numpy()) for w, b in self.layers
-        ]
-        return lambda x: np.tanh(np.tanh(x @ w1 + b1) @ w2 + b2) @ w3 + b3
+        """MLP.numpy_forward for the S networks at once, on x of shape (S, N, in)."""
+        return numpy_forward(self.layers)
 
 
 def packed_head(heads: list, stacked: dict):
@@ -713,7 +752,7 @@ class RunLog:
         seconds = self.train_seconds or time.time() - self.start_time
         return {
             "env": args.env, "policy": args.policy, "seed": args.seed, "sigma_init": args.sigma_init,
-            "k": args.k, "d_min": args.d_min, "ent_coef": args.ent_coef,
+            **head_hyperparameters(args), "ent_coef": args.ent_coef,
             "total_timesteps": args.total_timesteps,
             "global_step": global_step,
             "final_return": mean_or_none([e["return"] for e in late_episodes]),
@@ -789,8 +828,8 @@ def make_seeds(runs: list[Args], run_dirs: list[str], wandb):
         for a in runs:
             torch.manual_seed(a.seed)
             try:
-                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, k=a.k, d_min=a.d_min)
-            except ValueError as e:  # unknown name (the message lists them) or a bad sigma_init / k / d_min
+                head = make_head(a.policy, act_dim, sigma_init=a.sigma_init, **head_hyperparameters(a))
+            except ValueError as e:  # unknown name (the message lists them), a bad sigma_init, k, ...
                 raise ConfigError(str(e)) from e
             agents.append(Agent(obs_dim, head))
         optimizer = FlatAdam(agents, lr=runs[0].learning_rate, eps=1e-5)
