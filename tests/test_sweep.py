@@ -21,6 +21,7 @@ import pytest
 
 import sweep
 import variants
+from policies import head_hyperparameters
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = f"{sys.executable} {ROOT / 'tests' / 'fake_trainer.py'}"
@@ -222,7 +223,8 @@ def test_a_diverged_run_is_kept_a_sigterm_killed_one_redone(tmp_path):
 
 
 SPEC = sweep.RunSpec("ToyTarget-v0", "gaussian", 1, 0.5, 256)
-GOOD = {**SPEC.settings(), "status": "complete", "global_step": 256, "final_return": -3.0,
+# as the trainer writes it: every registered head's hyperparameters (k, d_min), whichever head ran
+GOOD = {**SPEC.settings(), **head_hyperparameters({}), "status": "complete", "global_step": 256, "final_return": -3.0,
         "final_abar": 0.1, "final_action_std": 0.4}  # fmt: skip
 
 
