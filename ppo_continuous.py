@@ -434,10 +434,11 @@ class PackedMLP:
 
     @staticmethod
     def linear(x, w, b):
-        grads = (torch.is_grad_enabled() and x.requires_grad, torch.is_grad_enabled() and w.requires_grad)
-        if x.shape[0] == 1 and batch_one_rounds_otherwise(w.shape[2], w.shape[1], x.shape[1], grads):
-            x, w, b = (torch.cat([t, t.new_zeros(t.shape)]) for t in (x, w, b))
-            return torch.baddbmm(b, x, w.transpose(1, 2))[:1]
+        if x.shape[0] == 1:  # a lone seed: the probe decides, on this call's shapes and gradients
+            grads = (torch.is_grad_enabled() and x.requires_grad, torch.is_grad_enabled() and w.requires_grad)
+            if batch_one_rounds_otherwise(w.shape[2], w.shape[1], x.shape[1], grads):
+                x, w, b = (torch.cat([t, t.new_zeros(t.shape)]) for t in (x, w, b))
+                return torch.baddbmm(b, x, w.transpose(1, 2))[:1]
         return torch.baddbmm(b, x, w.transpose(1, 2))
 
     def __call__(self, x):
