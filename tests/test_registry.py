@@ -29,7 +29,7 @@ from policies import (
     make_head,
     register_head,
 )
-from tgppo import sweep, variants
+from tgppo import runlog, sweep, variants
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = registry_probe.NAME
@@ -198,3 +198,21 @@ def test_the_methods_and_presets_follow_the_registry(probe):
     sigma1 = {s.method for s in swept}
     assert sigma1 == {n for n in table if heads[n].max_sigma_init > 1.0} and "beta" not in sigma1
     assert notes == ["note: leaving out beta at sigma_init 1: its head takes sigma_init < 0.5774 only"]
+
+
+def test_a_summary_must_hold_its_own_heads_hyperparameters_and_only_those(probe, tmp_path):
+    settings = {"env": "ToyTarget-v0", "seed": 1, "total_timesteps": 2048, "sigma_init": 0.5, "ent_coef": 0.0}
+
+    def read(policy, **fields):
+        (tmp_path / "summary.json").write_text(json.dumps({**settings, "policy": policy, **fields}))
+        return runlog.read_summary(tmp_path)
+
+    assert read("gaussian")["policy"] == "gaussian"  # no head's hyperparameter is a Gaussian's setting
+    assert read("sa-tgaussian", k=2.0, d_min=0.01)["d_min"] == 0.01
+    with pytest.raises(runlog.BadSummary, match=r"lacks \(or mistypes\) d_min$"):
+        read("sa-tgaussian", k=2.0)
+    with pytest.raises(runlog.BadSummary, match="probe_shift"):  # a new head's, from its class alone
+        read(PROBE, k=2.0, d_min=0.01)
+    assert read(PROBE, probe_shift=0.25)["probe_shift"] == 0.25
+    with pytest.raises(runlog.BadSummary, match="probe_shift"):
+        read(PROBE, probe_shift="0.25")

@@ -27,7 +27,8 @@ summary.json's fields (RunLog.summary):
 
 - the settings that make the run a seed of one cell (SETTINGS): env, policy, seed, total_timesteps,
   sigma_init, ent_coef, and every registered head's own hyperparameters, whichever head ran
-  (policies.head_hyperparameters: k, d_min; a cell counts only its head's);
+  (policies.head_hyperparameters: k, d_min; a cell counts only its head's, and read_summary requires
+  only those: setting_types);
 - global_step (the steps run), episodes (how many ended), and the results the plots read (RESULTS):
   final_return, final_abar, final_action_std, the means over the episodes (and updates) that end in the
   last 10% of the steps run, `null` if none did;
@@ -73,7 +74,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from policies import head_hyperparameters
+from policies import HEADS, head_hyperparameters
 
 if TYPE_CHECKING:
     from ppo_continuous import Args
@@ -146,10 +147,10 @@ UPDATE_FIELDS = [
 DIVERGENCE_FIELDS = [f for f in UPDATE_FIELDS if f not in ("global_step", "SPS", "losses/explained_variance")]
 
 STATUSES = ("complete", "diverged", "interrupted", "failed")
-# The settings that make a run a seed of one cell, with their JSON types.
+# The settings that make a run a seed of any cell, with their JSON types; its head's own hyperparameters
+# (floats) join them in setting_types.
 SETTINGS = {
-    "env": str, "policy": str, "seed": int, "total_timesteps": int,
-    "sigma_init": float, "k": float, "d_min": float, "ent_coef": float,
+    "env": str, "policy": str, "seed": int, "total_timesteps": int, "sigma_init": float, "ent_coef": float,
 }  # fmt: skip
 # What the plots read from a complete run (None: no episode ended in the last 10% of the steps).
 RESULTS = ("final_return", "final_abar", "final_action_std")
@@ -189,6 +190,14 @@ def _is(value, kind) -> bool:
     return isinstance(value, (int, float)) if kind is float else isinstance(value, kind)
 
 
+def setting_types(policy) -> dict:
+    """SETTINGS and the hyperparameters the head `policy` declares (none for a head not registered here):
+    what a summary of that head must hold. Another head's (a summary records every registered head's) do
+    not make its seeds differ, and a summary written before a head was registered lacks that head's."""
+    head = HEADS.get(policy) if isinstance(policy, str) else None
+    return {**SETTINGS, **dict.fromkeys(head.hyperparameters if head else (), float)}
+
+
 def read_summary(run_dir) -> dict:
     """The run's summary.json, with every setting present and of its type, or BadSummary."""
     path = Path(run_dir) / SUMMARY_FILE
@@ -200,7 +209,8 @@ def read_summary(run_dir) -> dict:
         raise BadSummary(f"unreadable summary.json ({type(e).__name__}: {e})") from None
     if not isinstance(summary, dict):
         raise BadSummary(f"summary.json holds a {type(summary).__name__}, not an object")
-    bad = [key for key, kind in SETTINGS.items() if not _is(summary.get(key), kind)]
+    types = setting_types(summary.get("policy"))
+    bad = [key for key, kind in types.items() if not _is(summary.get(key), kind)]
     if bad:
         raise BadSummary(f"summary.json lacks (or mistypes) {', '.join(bad)}")
     return summary

@@ -245,7 +245,7 @@ class RunSpec:
         return replace(self, seed=0)
 
     def settings(self) -> dict:
-        """What the run's summary.json must say for the run to be this spec's (runlog.SETTINGS)."""
+        """What the run's summary.json must say for the run to be this spec's (runlog.setting_types)."""
         m = METHODS[self.method]
         return {
             "env": self.env, "policy": m.policy, "seed": self.seed, "total_timesteps": self.total_timesteps,
