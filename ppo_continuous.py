@@ -393,7 +393,9 @@ def batch_one_rounds_otherwise(n_in: int, n_out: int, rows: int, grads: tuple[bo
             )
             y = torch.baddbmm(b_, x_, w_.transpose(1, 2))
             if any(grads):
-                y.backward(g[:S])
+                # y's gradient is exactly g (sum's is 1, times g), as y.backward(g) would give it, but a
+                # scalar's backward: a tensor's imports torch.fx's symbolic shapes, and so sympy, ~1 s.
+                (y * g[:S]).sum().backward()
         outputs.append([t[0] for t in (y, x_.grad, w_.grad, b_.grad) if t is not None])
     return not all(torch.equal(one, two) for one, two in zip(*outputs))
 

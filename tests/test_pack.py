@@ -291,6 +291,33 @@ def test_batch_one_probe_finds_the_products_that_round_otherwise():
             if not differs:
                 assert torch.equal(lone[0], torch.baddbmm(b[:1], x[:1], w[:1].transpose(1, 2))[0])
             assert torch.equal(lone[0], torch.baddbmm(b, x, w.transpose(1, 2))[0])
+            if any(grads):  # and the backward products: the gradients of a lone seed are its packed ones
+                g = torch.randn(2, rows, n_out)
+                lone_grads = linear_grads(pc.PackedMLP.linear, x[:1], w[:1], b[:1], g[:1], grads)
+                pair_grads = linear_grads(torch.baddbmm, x, w, b, g, grads, pack=True)
+                assert all(torch.equal(one[0], two[0]) for one, two in zip(lone_grads, pair_grads))
+
+
+def linear_grads(linear, x, w, b, g, grads, pack=False):
+    x, w, b = (t.clone().requires_grad_(need) for t, need in zip((x, w, b), (*grads, grads[1])))
+    y = linear(b, x, w.transpose(1, 2)) if pack else linear(x, w, b)
+    y.backward(g)
+    return [t.grad for t in (x, w, b) if t.grad is not None]
+
+
+def test_a_lone_seeds_probe_imports_nothing_heavy():
+    """The probe's backward is a scalar's: a tensor's backward(gradient) imports torch.fx's symbolic shapes
+    and with them sympy, ~1 s of every lone run's first update (a fifth of a two-update benchmark)."""
+    code = (
+        "import sys, torch, ppo_continuous as pc\n"
+        "x = torch.randn(1, 64, 64, requires_grad=True)\n"
+        "w, b = torch.randn(1, 1, 64, requires_grad=True), torch.randn(1, 1, 1, requires_grad=True)\n"
+        "pc.PackedMLP.linear(x, w, b).sum().backward()\n"
+        "print(sorted(m for m in ('sympy', 'torch.fx.experimental.symbolic_shapes') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_a_seed_that_finished_stays_complete_when_a_later_seeds_end_fails(tmp_path, monkeypatch):
