@@ -183,8 +183,10 @@ def test_pack_time_estimates(tmp_path):
     def scale(m, n):  # a pack of m seeds against one of n: (2.5 + m) / (2.5 + n)
         return (sweep.PACK_OVERHEAD_SEEDS + m) / (sweep.PACK_OVERHEAD_SEEDS + n)
 
-    # No run of the env yet: 500 us per step of each seed, + the margin and the start-up.
-    assert sweep.PackTimes(tmp_path, 5).seconds(pack(2)) == pytest.approx(2 * 1000 * 500e-6 * 1.2 + 30)
+    # No run of the env yet: a lone seed at 3,500 us a step, a pack of 2 at 4.5 / 3.5 of it, + the margin
+    # and the start-up.
+    guess = 1000 * 3500e-6 * scale(2, 1) * 1.2 + 30
+    assert sweep.PackTimes(tmp_path, 5).seconds(pack(2)) == pytest.approx(guess)
     # A summary without num_seeds was a pack of the sweep's --pack (here 4): a pack of 2 takes 4.5 / 6.5 of
     # its time, one of 8 10.5 / 6.5; a budget twice as long, twice the training time.
     history(tmp_path, 1)
@@ -192,9 +194,13 @@ def test_pack_time_estimates(tmp_path):
     assert times.seconds(pack(2)) == pytest.approx(10 * scale(2, 4) * 1.2 + 30)
     assert times.seconds(pack(8)) == pytest.approx(10 * scale(8, 4) * 1.2 + 30)
     assert times.seconds(pack(2, 2000)) == pytest.approx(20 * scale(2, 4) * 1.2 + 30)
-    # Another env's runs say nothing of this one's; incomplete runs, or ones without seconds, nothing.
+    # An env with no run is as slow as the slowest env that has runs (here 0.01 s a step for a pack of 4,
+    # slower than the guess), and the guess bounds it from below; incomplete runs, or ones without
+    # seconds, say nothing.
     other = sweep.Pack((sweep.RunSpec("Hopper-v4", "gaussian", 1, 0.5, 1000),))
-    assert times.seconds(other) == pytest.approx(1000 * 500e-6 * 1.2 + 30)
+    assert times.seconds(other) == pytest.approx(10 * scale(1, 4) * 1.2 + 30)
+    fast = sweep.PackTimes(tmp_path, 400)  # the same runs, had they been packs of 400 seeds
+    assert fast.seconds(other) == pytest.approx(1000 * 3500e-6 * 1.2 + 30)
     write_run(tmp_path / "x", "ToyTarget-v0", "gaussian", 5, total_timesteps=1000, status="failed",
               seconds={"rollout": 1e6, "env": 0, "update": 0})  # fmt: skip
     write_run(tmp_path / "y", "ToyTarget-v0", "gaussian", 6, total_timesteps=1000)

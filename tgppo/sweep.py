@@ -838,7 +838,10 @@ def processes_text(n: int) -> str:
 
 # --------------------------------------------------------------------------- --time-limit
 
-GUESS_US_PER_SEED_STEP = 500.0  # an env with no complete run yet: a pack of n seeds x T steps, n*T*500 us
+# An env with no complete run yet: a lone seed's step takes GUESS_US_PER_STEP (Humanoid-v4's here, the slowest
+# of the paper's tasks), or the slowest env's with records takes longer: a guess had better leave a core idle
+# than start a pack that a stop will kill (500 us a seed-step started lone 1M-step seeds ~2 h long).
+GUESS_US_PER_STEP = 3500.0
 START_SECONDS = 30.0  # a process's start-up and final evaluation, which a summary's seconds leave out
 MARGIN = 1.2  # over the median: the heads differ by up to ~1.25x in speed, and this machine is noisy
 # A pack of S seeds takes ~(PACK_OVERHEAD_SEEDS + S) units a step: what one process pays once a step for
@@ -868,8 +871,8 @@ class PackTimes:
     env's steps are part of the rollout's) over its global_step, plus START_SECONDS, with n its
     `num_seeds` (the sweep's --pack where the summary predates it). A record of n seeds gives a pack of
     m: no less than its time (a smaller pack takes no longer), m/n times it for m > n (one process
-    of m seeds takes (PACK_OVERHEAD_SEEDS + m) / (PACK_OVERHEAD_SEEDS + n) times it). No record:
-    GUESS_US_PER_SEED_STEP for each seed's step."""
+    of m seeds takes (PACK_OVERHEAD_SEEDS + m) / (PACK_OVERHEAD_SEEDS + n) times it). No record of the
+    env: the slowest of a lone seed at GUESS_US_PER_STEP and every env that has records."""
 
     def __init__(self, logdir: Path, pack: int):
         self._logdir: dict[str, list[tuple[int, float]]] = {}
@@ -902,14 +905,20 @@ class PackTimes:
     def seconds(self, pack: Pack) -> float:
         env, m, steps = pack.specs[0].env, len(pack.specs), pack.specs[0].total_timesteps
         with self._lock:
-            records, start = self._sweep.get(env), 0.0
-            if not records:
-                records, start = self._logdir.get(env), START_SECONDS
-        if not records:
-            return m * steps * GUESS_US_PER_SEED_STEP * 1e-6 * MARGIN + START_SECONDS
+            known = {e: (self._sweep[e], 0.0) if self._sweep.get(e) else (self._logdir[e], START_SECONDS)
+                     for e in {*self._sweep, *self._logdir}}  # fmt: skip
+        if env in known:
+            records, start = known[env]
+            return self._per_step(records, m) * steps * MARGIN + start
+        guess = [self._per_step([(1, GUESS_US_PER_STEP * 1e-6)], m)]
+        per_step = max(guess + [self._per_step(records, m) for records, _ in known.values()])
+        return per_step * steps * MARGIN + START_SECONDS
+
+    @staticmethod
+    def _per_step(records: list[tuple[int, float]], m: int) -> float:
+        """A pack of m seeds' wall seconds per step, from records of n seeds (the median over them)."""
         k = PACK_OVERHEAD_SEEDS
-        per_step = statistics.median(s * (k + m) / (k + n) for n, s in records)
-        return per_step * steps * MARGIN + start
+        return statistics.median(s * (k + m) / (k + n) for n, s in records)
 
 
 def run_all(specs: list[RunSpec], backend, workers: int, log=print, clock=time.monotonic, pack: int = 1,
@@ -1144,8 +1153,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="start no pack that is estimated not to end within DURATION of the sweep's start (90m, "
         "2h30m, 3600s, 3600); the packs running finish. Estimate: the median wall seconds per step of "
         "the env's runs done in this sweep, else of its complete runs in the logdir (their summaries' "
-        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}; with neither, "
-        f"{GUESS_US_PER_SEED_STEP:g} us per step of each seed, +{START_SECONDS:g} s",
+        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}; with neither, the slowest of the envs "
+        f"that have either and of a lone seed at {GUESS_US_PER_STEP:g} us a step",
     )
     return p
 
