@@ -329,6 +329,17 @@ def test_provenance_differences(recorded, differences):
     assert runlog.provenance_differences(recorded, HERE) == differences
 
 
+def test_the_cpu_is_told_apart_by_its_microarchitecture_not_only_its_model_name():
+    """A virtual machine names two generations of EPYC alike, whose kernels round otherwise."""
+    block = "processor\t: {n}\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\nmodel\t\t: {model}\n" \
+        "model name\t: AMD EPYC\nstepping\t: 2\nflags\t\t: fpu sse4_2 avx {isa} fma\n\n"  # fmt: skip
+    zen = block.format(n=0, model=1, isa="avx2") + block.format(n=1, model=1, isa="avx2")
+    assert runlog.cpu_model(zen) == "AMD EPYC (family 23 model 1 stepping 2, avx2)"
+    assert runlog.cpu_model(block.format(n=0, model=49, isa="avx512f avx2")) != runlog.cpu_model(zen)
+    assert runlog.cpu_model("processor\t: 0\nmodel name\t: Apple M2\n") == "Apple M2"
+    assert runlog.provenance("gym")["cpu"] == runlog.cpu_model()
+
+
 def _rewrite_summary(logdir, run_id, **changes):
     path = Path(logdir) / run_id / "summary.json"
     summary = json.loads(path.read_text())

@@ -275,17 +275,33 @@ def provenance(backend: str) -> dict:
             "cpu": cpu_model(), "blas": blas_libraries()}  # fmt: skip
 
 
-def cpu_model() -> str | None:
-    """The CPU's model name: a run reproduces to the bit only on the same CPU (the BLAS and MuJoCo pick their
-    kernels by it), so the sweep does not count it as a difference; Table 1 lists it."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or None
+def cpu_model(cpuinfo: str | None = None) -> str | None:
+    """The CPU: its model name and, from /proc/cpuinfo, its family, model, stepping and widest vector
+    instructions (`AMD EPYC (family 23 model 1 stepping 2, avx2)`). A run reproduces to the bit only on the
+    same CPU: the BLAS and MuJoCo pick their kernels by its microarchitecture and instructions, which a
+    virtual machine's model name ("AMD EPYC") does not tell apart. The sweep does not count it as a
+    difference; Table 1 lists it."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpuinfo = f.read()
+        except OSError:
+            return platform.processor() or None
+    fields = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if not key.strip() and fields:
+            break  # the first processor's block is the machine's
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name")
+    if not name:
+        return platform.processor() or None
+    ids = {"family": "cpu family", "model": "model", "stepping": "stepping"}
+    details = " ".join(f"{k} {fields[key]}" for k, key in ids.items() if fields.get(key))
+    flags = set(fields.get("flags", "").split())
+    widest = next((isa for isa in ("avx512f", "avx2", "avx", "sse4_2") if isa in flags), "")
+    details = ", ".join(part for part in (details, widest) if part)
+    return f"{name} ({details})" if details else name
 
 
 def blas_libraries() -> dict:
