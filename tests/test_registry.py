@@ -200,19 +200,33 @@ def test_the_methods_and_presets_follow_the_registry(probe):
     assert notes == ["note: leaving out beta at sigma_init 1: its head takes sigma_init < 0.5774 only"]
 
 
-def test_a_summary_must_hold_its_own_heads_hyperparameters_and_only_those(probe, tmp_path):
+def test_a_summary_s_own_hyperparameters_are_numbers_and_a_missing_one_is_its_default(probe, tmp_path):
+    """read_summary checks the head's own hyperparameters (a new head's from its class alone), and gives a
+    summary older than one of them that one at its default, as the plots read it; other heads' do not
+    apply (a Gaussian run's summary needs no k)."""
     settings = {"env": "ToyTarget-v0", "seed": 1, "total_timesteps": 2048, "sigma_init": 0.5, "ent_coef": 0.0}
 
     def read(policy, **fields):
         (tmp_path / "summary.json").write_text(json.dumps({**settings, "policy": policy, **fields}))
         return runlog.read_summary(tmp_path)
 
-    assert read("gaussian")["policy"] == "gaussian"  # no head's hyperparameter is a Gaussian's setting
-    assert read("sa-tgaussian", k=2.0, d_min=0.01)["d_min"] == 0.01
+    assert "k" not in read("gaussian")
+    assert read("sa-tgaussian", k=3.0)["k"] == 3.0 and read("sa-tgaussian", k=3.0)["d_min"] == 0.01
     with pytest.raises(runlog.BadSummary, match=r"lacks \(or mistypes\) d_min$"):
-        read("sa-tgaussian", k=2.0)
-    with pytest.raises(runlog.BadSummary, match="probe_shift"):  # a new head's, from its class alone
-        read(PROBE, k=2.0, d_min=0.01)
-    assert read(PROBE, probe_shift=0.25)["probe_shift"] == 0.25
+        read("sa-tgaussian", k=2.0, d_min="0.01")
+    assert read(PROBE)["probe_shift"] == 0.0 and read(PROBE, probe_shift=0.25)["probe_shift"] == 0.25
     with pytest.raises(runlog.BadSummary, match="probe_shift"):
         read(PROBE, probe_shift="0.25")
+    assert variants.variant_of(read(PROBE)).hyperparameter("probe_shift") == 0.0
+
+
+def test_a_diverged_run_of_another_head_is_redone_not_a_crash(tmp_path):
+    """The resume check reads a diverged run's settings with what the spec expects, which a run of another
+    head need not hold (a Gaussian summary without k, for an SA-TGaussian cell)."""
+    spec = sweep.RunSpec("ToyTarget-v0", "sa-tgaussian", 1, 0.5, 256)
+    (tmp_path / spec.run_id).mkdir()
+    summary = {**spec.settings(), "policy": "gaussian", "status": "diverged", "global_step": 128}
+    del summary["k"], summary["d_min"]
+    (tmp_path / spec.run_id / "summary.json").write_text(json.dumps(summary))
+    state = sweep.run_state(tmp_path, spec)
+    assert (state.action, state.reason) == ("redo", "policy 'gaussian', not 'sa-tgaussian'")

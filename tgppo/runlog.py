@@ -25,10 +25,10 @@ A run directory, `--logdir/<run>/` (run_dir_for: `--exp-name`, or `<env>__<polic
 
 summary.json's fields (RunLog.summary):
 
-- the settings that make the run a seed of one cell (SETTINGS): env, policy, seed, total_timesteps,
-  sigma_init, ent_coef, and every registered head's own hyperparameters, whichever head ran
-  (policies.head_hyperparameters: k, d_min; a cell counts only its head's, and read_summary requires
-  only those: setting_types);
+- the settings that make the run a seed of one cell: SETTINGS (env, policy, seed, total_timesteps,
+  sigma_init, ent_coef) and every registered head's own hyperparameters, whichever head ran
+  (policies.head_hyperparameters: k, d_min; a cell counts only its head's, and read_summary gives a
+  summary older than one of them that one at its default);
 - global_step (the steps run), episodes (how many ended), and the results the plots read (RESULTS):
   final_return, final_abar, final_action_std, the means over the episodes (and updates) that end in the
   last 10% of the steps run, `null` if none did;
@@ -147,8 +147,8 @@ UPDATE_FIELDS = [
 DIVERGENCE_FIELDS = [f for f in UPDATE_FIELDS if f not in ("global_step", "SPS", "losses/explained_variance")]
 
 STATUSES = ("complete", "diverged", "interrupted", "failed")
-# The settings that make a run a seed of any cell, with their JSON types; its head's own hyperparameters
-# (floats) join them in setting_types.
+# The settings every summary holds, with their JSON types; its head's own hyperparameters (numbers) join
+# them where present (read_summary).
 SETTINGS = {
     "env": str, "policy": str, "seed": int, "total_timesteps": int, "sigma_init": float, "ent_coef": float,
 }  # fmt: skip
@@ -190,16 +190,11 @@ def _is(value, kind) -> bool:
     return isinstance(value, (int, float)) if kind is float else isinstance(value, kind)
 
 
-def setting_types(policy) -> dict:
-    """SETTINGS and the hyperparameters the head `policy` declares (none for a head not registered here):
-    what a summary of that head must hold. Another head's (a summary records every registered head's) do
-    not make its seeds differ, and a summary written before a head was registered lacks that head's."""
-    head = HEADS.get(policy) if isinstance(policy, str) else None
-    return {**SETTINGS, **dict.fromkeys(head.hyperparameters if head else (), float)}
-
-
 def read_summary(run_dir) -> dict:
-    """The run's summary.json, with every setting present and of its type, or BadSummary."""
+    """The run's summary.json, with every setting (SETTINGS) present and of its type, or BadSummary. The
+    hyperparameters its head declares (policies.Head.hyperparameters) are numbers where present; one it
+    lacks, as a run older than the hyperparameter does, is added at its default (as the plots read it:
+    variants.own_hyperparameters). Other heads' are not the run's settings and are left as they are."""
     path = Path(run_dir) / SUMMARY_FILE
     try:
         summary = json.loads(path.read_text())
@@ -209,16 +204,18 @@ def read_summary(run_dir) -> dict:
         raise BadSummary(f"unreadable summary.json ({type(e).__name__}: {e})") from None
     if not isinstance(summary, dict):
         raise BadSummary(f"summary.json holds a {type(summary).__name__}, not an object")
-    types = setting_types(summary.get("policy"))
-    bad = [key for key, kind in types.items() if not _is(summary.get(key), kind)]
+    bad = [key for key, kind in SETTINGS.items() if not _is(summary.get(key), kind)]
+    head = HEADS.get(summary["policy"]) if not bad else None  # none for a head not registered here
+    own = head.hyperparameters if head else {}
+    bad += [key for key in own if key in summary and not _is(summary[key], float)]
     if bad:
         raise BadSummary(f"summary.json lacks (or mistypes) {', '.join(bad)}")
-    return summary
+    return {**{key: hp.default for key, hp in own.items()}, **summary}
 
 
 def same_setting(a, b) -> bool:
     # Floats as the sweep passes and names them (`:g`), so that a value and its printed form agree.
-    if isinstance(a, float) or isinstance(b, float):
+    if a is not None and b is not None and (isinstance(a, float) or isinstance(b, float)):
         return f"{float(a):g}" == f"{float(b):g}"
     return a == b
 

@@ -245,7 +245,7 @@ class RunSpec:
         return replace(self, seed=0)
 
     def settings(self) -> dict:
-        """What the run's summary.json must say for the run to be this spec's (runlog.setting_types)."""
+        """What the run's summary.json must say for the run to be this spec's (runlog.SETTINGS and its head's own)."""
         m = METHODS[self.method]
         return {
             "env": self.env, "policy": m.policy, "seed": self.seed, "total_timesteps": self.total_timesteps,
@@ -397,9 +397,11 @@ def run_state(logdir: Path, spec: RunSpec, rules: Resume = Resume()) -> RunState
         return RunState("redo", reason=str(e))
     settings = spec.settings()
     if summary.get("status") == "diverged":
-        wrong = [k for k, v in settings.items() if not same_setting(summary[k], v)]
+        wrong = [k for k, v in settings.items() if not same_setting(summary.get(k), v)]
         if wrong:
-            return RunState("redo", reason=f"{wrong[0]} {summary[wrong[0]]!r}, not {settings[wrong[0]]!r}")
+            return RunState(
+                "redo", reason=f"{wrong[0]} {summary.get(wrong[0])!r}, not {settings[wrong[0]]!r}"
+            )
         if rules.redo_diverged:
             return RunState("redo", reason="diverged (--redo-diverged)")
         status = "diverged"
@@ -906,7 +908,7 @@ class PackTimes:
         env, m, steps = pack.specs[0].env, len(pack.specs), pack.specs[0].total_timesteps
         with self._lock:
             known = {e: (self._sweep[e], 0.0) if self._sweep.get(e) else (self._logdir[e], START_SECONDS)
-                     for e in {*self._sweep, *self._logdir}}  # fmt: skip
+                     for e in {*self._sweep, *self._logdir} if self._sweep.get(e) or self._logdir.get(e)}  # fmt: skip
         if env in known:
             records, start = known[env]
             return self._per_step(records, m) * steps * MARGIN + start
@@ -1153,8 +1155,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="start no pack that is estimated not to end within DURATION of the sweep's start (90m, "
         "2h30m, 3600s, 3600); the packs running finish. Estimate: the median wall seconds per step of "
         "the env's runs done in this sweep, else of its complete runs in the logdir (their summaries' "
-        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}; with neither, the slowest of the envs "
-        f"that have either and of a lone seed at {GUESS_US_PER_STEP:g} us a step",
+        f"seconds, +{START_SECONDS:g} s start-up), x{MARGIN:g}, scaled to the pack's seeds; with neither, "
+        f"the slowest of the envs that have either and of a lone seed at {GUESS_US_PER_STEP:g} us a step",
     )
     return p
 
