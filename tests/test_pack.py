@@ -225,14 +225,14 @@ def run_files(run_dir):
 
 
 def test_a_seeds_numbers_do_not_depend_on_its_pack(tmp_path):
-    """Seed 3 alone, second of a pack of two, third of a pack of five, and as the remainder pack of a sweep
-    (--pack 2 over seeds 1-3 leaves it alone, with the sweep's command line): the same episodes.csv and
-    updates.csv to the byte, and the same summary figures. A lone seed steps gymnasium's wrappers and
-    batch-one products; a pack steps VectorEnv and batched products (PackedMLP, VectorEnv)."""
+    """Seed 3 alone, third of a pack of five, and as the remainder pack of a sweep (--pack 2 over seeds 1-3
+    leaves it alone, with the sweep's command line): the same episodes.csv and updates.csv to the byte over
+    40 updates, and the same summary figures. A lone seed steps gymnasium's wrappers and batch-one
+    products; a pack steps VectorEnv and batched products (PackedMLP, VectorEnv). (Second of a pair, for
+    every head: test_every_heads_lone_seed_is_its_packed_seed.)"""
     from tgppo import sweep
 
     alone = packed(tmp_path / "alone", seed=3, exp_name="s{seed}", **HOPPER)
-    pair = packed(tmp_path / "pair", seed=2, num_seeds=2, exp_name="s{seed}", **HOPPER)[1]
     five = packed(tmp_path / "five", seed=1, num_seeds=5, exp_name="s{seed}", **HOPPER)[2]
     spec = sweep.RunSpec("Hopper-v4", "gaussian", 3, 0.5, HOPPER["total_timesteps"],
                          ("--num-steps", "512", "--num-minibatches", "4", "--update-epochs", "2"))  # fmt: skip
@@ -244,24 +244,14 @@ def test_a_seeds_numbers_do_not_depend_on_its_pack(tmp_path):
                    check=True, capture_output=True)  # fmt: skip
     with open(sweep.run_dir(logdir, spec) / "summary.json") as f:
         swept = json.load(f)
-    dirs = [
-        tmp_path / "alone" / "s3",
-        tmp_path / "pair" / "s3",
-        tmp_path / "five" / "s3",
-        sweep.run_dir(logdir, spec),
-    ]
+    dirs = [tmp_path / "alone" / "s3", tmp_path / "five" / "s3", sweep.run_dir(logdir, spec)]
     reference = run_files(dirs[0])
     assert reference[0].count(b"\n") > 100  # many episodes: Hopper falls
     for d in dirs[1:]:
         assert run_files(d) == reference, d
-    for summary in (pair, five, swept):
+    for summary in (five, swept):
         assert {k: summary[k] for k in FIGURES} == {k: alone[k] for k in FIGURES}
-    assert [(s["num_seeds"], s["first_seed"]) for s in (alone, pair, five, swept)] == [
-        (1, 3),
-        (2, 2),
-        (5, 1),
-        (1, 3),
-    ]
+    assert [(s["num_seeds"], s["first_seed"]) for s in (alone, five, swept)] == [(1, 3), (5, 1), (1, 3)]
 
 
 @pytest.mark.parametrize("policy", list(HEADS))
