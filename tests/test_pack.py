@@ -284,14 +284,16 @@ def test_batch_one_probe_finds_the_products_that_round_otherwise():
             if any(grads):  # and the backward products: the gradients of a lone seed are its packed ones
                 g = torch.randn(2, rows, n_out)
                 lone_grads = linear_grads(pc.PackedMLP.linear, x[:1], w[:1], b[:1], g[:1], grads)
-                pair_grads = linear_grads(torch.baddbmm, x, w, b, g, grads, pack=True)
+                pair_grads = linear_grads(
+                    lambda x, w, b: torch.baddbmm(b, x, w.transpose(1, 2)), x, w, b, g, grads
+                )
                 assert all(torch.equal(one[0], two[0]) for one, two in zip(lone_grads, pair_grads))
 
 
-def linear_grads(linear, x, w, b, g, grads, pack=False):
+def linear_grads(linear, x, w, b, g, grads):
+    """The gradients of linear(x, w, b) for the upstream gradient g, of the inputs grads asks for."""
     x, w, b = (t.clone().requires_grad_(need) for t, need in zip((x, w, b), (*grads, grads[1])))
-    y = linear(b, x, w.transpose(1, 2)) if pack else linear(x, w, b)
-    y.backward(g)
+    linear(x, w, b).backward(g)
     return [t.grad for t in (x, w, b) if t.grad is not None]
 
 

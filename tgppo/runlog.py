@@ -293,11 +293,11 @@ def cpu_model(cpuinfo: str | None = None) -> str | None:
     name = fields.get("model name")
     if not name:
         return platform.processor() or None
-    ids = {"family": "cpu family", "model": "model", "stepping": "stepping"}
-    details = " ".join(f"{k} {fields[key]}" for k, key in ids.items() if fields.get(key))
+    keys = {"family": "cpu family", "model": "model", "stepping": "stepping"}
+    ids = " ".join(f"{k} {fields[key]}" for k, key in keys.items() if fields.get(key))
     flags = set(fields.get("flags", "").split())
     widest = next((isa for isa in ("avx512f", "avx2", "avx", "sse4_2") if isa in flags), "")
-    details = ", ".join(part for part in (details, widest) if part)
+    details = ", ".join(part for part in (ids, widest) if part)
     return f"{name} ({details})" if details else name
 
 

@@ -245,7 +245,8 @@ class RunSpec:
         return replace(self, seed=0)
 
     def settings(self) -> dict:
-        """What the run's summary.json must say for the run to be this spec's (runlog.SETTINGS and its head's own)."""
+        """What the run's summary.json must say for the run to be this spec's (runlog.SETTINGS, and the
+        head's own hyperparameters)."""
         m = METHODS[self.method]
         return {
             "env": self.env, "policy": m.policy, "seed": self.seed, "total_timesteps": self.total_timesteps,
@@ -907,8 +908,9 @@ class PackTimes:
     def seconds(self, pack: Pack) -> float:
         env, m, steps = pack.specs[0].env, len(pack.specs), pack.specs[0].total_timesteps
         with self._lock:
-            known = {e: (self._sweep[e], 0.0) if self._sweep.get(e) else (self._logdir[e], START_SECONDS)
-                     for e in {*self._sweep, *self._logdir} if self._sweep.get(e) or self._logdir.get(e)}  # fmt: skip
+            # (records, start-up to add) per env: this sweep's packs, start-up included, over the logdir's
+            known = {e: (records, START_SECONDS) for e, records in self._logdir.items()}
+            known.update({e: (records, 0.0) for e, records in self._sweep.items()})
         if env in known:
             records, start = known[env]
             return self._per_step(records, m) * steps * MARGIN + start
