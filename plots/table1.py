@@ -9,7 +9,9 @@ settings passed through the sweep after `--`, e.g. num-steps128) found:
   paper's Norm row (per task min-max normalise the method means, average over tasks);
 - beyond the paper, the interquartile mean with 95% stratified-bootstrap CIs (rliable's
   methodology), per cell and for the normalised scores of all tasks together;
-- the same tables for final aBAR (no bold or Norm row: lower is not simply better).
+- the same tables for final aBAR (no bold or Norm row: lower is not simply better);
+- the final returns beside the paper's Table 1 (plots.paper), per task and for the Norm row, with
+  each task's best method and the rank correlation of the methods, for its two sigma_init.
 Missing methods, tasks or seeds still give a table; what is missing is listed under it.
 Diverged runs are no scores but are shown: a cell says "(k of n diverged)".
 
@@ -31,7 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
+from plots import paper
 from plots.data import (
     HIGHDIM_TASKS,
     MixedRuns,
@@ -48,6 +52,7 @@ from plots.data import (
     minmax_normalised_means,
     parse_list,
     sorted_envs,
+    task_name,
     task_ranges,
 )
 from tgppo.variants import LABELS, TABLE1_LABELS
@@ -161,6 +166,107 @@ def build_blocks(runs: list[Run], metric: str, methods: list[str], reps: int) ->
             )
         )
     return blocks
+
+
+# --------------------------------------------------------------------------- beside the paper
+
+
+@dataclass
+class Agreement:
+    """A block's final returns beside the paper's Table 1 at its sigma_init, over the cells both have."""
+
+    sigma_init: float
+    tasks: list[str]  # the block's rows the paper has: its v4 tasks
+    methods: list[str]  # the block's methods the paper's table has
+    ours: dict[str, dict[str, float]]  # task -> method -> mean, the cells with a score
+    theirs: dict[str, dict[str, float]]  # the paper's means of the same cells
+
+    def best(self, task: str) -> tuple[str | None, str | None]:
+        """The best method of the task by our means and by the paper's, among the same methods."""
+        if len(self.ours[task]) < 2:
+            return None, None
+        return tuple(max(d[task], key=d[task].get) for d in (self.ours, self.theirs))
+
+    def rank_correlation(self, task: str) -> float:
+        """Spearman's rho of our method means against the paper's on the task (nan for fewer than 3)."""
+        ms = list(self.ours[task])
+        a, b = [self.ours[task][m] for m in ms], [self.theirs[task][m] for m in ms]
+        if len(ms) < 3 or len(set(a)) == 1 or len(set(b)) == 1:
+            return math.nan
+        return float(stats.spearmanr(a, b).statistic)
+
+    def norms(self) -> tuple[dict[str, tuple[float, int]], dict[str, tuple[float, int]]]:
+        """The Norm row of ours and of the paper's means, each over these cells only (the paper's own
+        printed row when every cell of its table is there)."""
+        return minmax_normalised_means(self.ours), minmax_normalised_means(self.theirs)
+
+
+def agreement(block: Block) -> Agreement | None:
+    """None for a block the paper has no table for: aBAR, another sigma_init, trainer settings."""
+    if block.metric != "final_return" or block.settings or block.sigma_init not in paper.TABLE1:
+        return None
+    theirs = paper.means(block.sigma_init)
+    methods = [m for m in block.methods if m in next(iter(theirs.values()))]
+    ours, same = {}, {}
+    for t in block.tasks:
+        [env] = block.envs[t]
+        if env != f"{task_name(env)}-{paper.ENV_VERSION}" or task_name(env) not in theirs:
+            continue
+        cells = {m: block.cells.get((t, m)) for m in methods}
+        row = {m: c.mean for m, c in cells.items() if c is not None and np.isfinite(c.mean)}
+        if row:
+            ours[t], same[t] = row, {m: theirs[task_name(env)][m] for m in row}
+    return Agreement(block.sigma_init, list(ours), methods, ours, same)
+
+
+def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the table beside the paper: `ours / paper` per cell, the best methods and
+    the rank correlation per task, and the Norm rows."""
+    header = ["task", *a.methods, "best (ours / paper)", "rank correlation"]
+    rows = []
+    for t in a.tasks:
+        paper_row = paper.means(a.sigma_init)[task_name(t)]
+        cells = [f"{fmt(a.ours[t].get(m, math.nan))} / {fmt(paper_row[m])}" for m in a.methods]
+        ours_best, their_best = a.best(t)
+        best = f"{ours_best} / {their_best}" if ours_best else "-"
+        rho = a.rank_correlation(t)
+        rho_text = f"{rho:.2f} ({len(a.ours[t])} methods)" if np.isfinite(rho) else "-"
+        rows.append([t, *cells, best, rho_text])
+    ours, theirs = a.norms()
+    n_tasks = len(task_ranges(a.ours))
+    rows.append(
+        ["Norm, these cells"]
+        + [f"{_norm_text(*ours[m], n_tasks)} / {theirs[m][0]:.3f}" if m in ours else "-" for m in a.methods]
+        + ["", ""]
+    )
+    rows.append(
+        ["Norm, the paper's 8 tasks"] + [f"{paper.NORM[a.sigma_init][m]:.3f}" for m in a.methods] + ["", ""]
+    )
+    return header, rows
+
+
+def agreement_lines(block: Block) -> list[str]:
+    """The Markdown section beside the paper for a block it has a table for; [] for another."""
+    a = agreement(block)
+    if a is None or not a.tasks:
+        return []
+    header, rows = agreement_rows(a)
+    same = [t for t in a.tasks if a.best(t)[0] and a.best(t)[0] == a.best(t)[1]]
+    ranked = [t for t in a.tasks if a.best(t)[0]]
+    rhos = [r for r in map(a.rank_correlation, a.tasks) if np.isfinite(r)]
+    budget = f"{block.total_timesteps} steps a run" if block.total_timesteps else "its budget"
+    correlation = (
+        f"; mean rank correlation {np.mean(rhos):.2f} over {len(rhos)} task{'s' * (len(rhos) > 1)}"
+        if rhos
+        else ""
+    )
+    note = (
+        f"Ours at {budget} (the paper states none), over the cells with a score; a best method is the best of "
+        "the methods both have, and the rank correlation is Spearman's of the methods' means. "
+        f"Same best method on {len(same)} of {len(ranked)} tasks{correlation}."
+    )
+    title = f"## Final return, {block.title}: beside the paper's Table 1 (ours / the paper's mean)\n"
+    return [title, markdown(header, rows, [[False] * len(header)] * len(rows)), "", note, ""]
 
 
 # --------------------------------------------------------------------------- formatting
@@ -408,6 +514,7 @@ def write_tables(
             if metric == "final_return":
                 gaps = missing(b, seeds)
                 md += ["Missing:"] + [f"- {g}" for g in gaps] + [""] if gaps else ["Nothing missing.", ""]
+                md += agreement_lines(b)
             rows += csv_rows(b, reps)
     if not any_block:
         md.append("No complete runs of the requested methods were found.\n")

@@ -4,6 +4,7 @@ and every figure and table written from a small synthetic run set."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 from scipy import stats
 from synthetic_runs import make_run_set, provenance, write_run, write_spec
 
-from plots import analytic, data, make_figures, table1, training
+from plots import analytic, data, make_figures, paper, table1, training
 from policies import HEADS
 from tgppo.sweep import DEFAULT_TIMESTEPS, RunSpec, passthrough_names
 from tgppo.variants import LABELS, METHODS, method_label
@@ -20,54 +21,31 @@ from tgppo.variants import LABELS, METHODS, method_label
 
 TASKS = ["HalfCheetah", "Walker2d", "Ant", "Hopper", "Humanoid", "Swimmer", "Pusher", "Reacher"]
 METHODS6 = ["Gaussian", "CAPG", "Beta", "Logit", "TGaussian", "SA-TGaussian"]
-# The paper's Table 1 means, sigma_init = 0.5 (rows TASKS, columns METHODS6).
-PAPER_05 = [
-    [5165, 5399, 4749, 5175, 5216, 5554],
-    [3153, 2871, 2622, 3559, 2746, 3619],
-    [4001, 4124, 3393, 4099, 4164, 3972],
-    [1705, 1723, 1448, 1365, 1825, 1488],
-    [3059, 3045, 4102, 2434, 2074, 3599],
-    [77.23, 81.32, 70.99, 62.85, 59.74, 72.54],
-    [-38.20, -42.34, -48.16, -42.31, -40.91, -41.06],
-    [-6.04, -5.28, -5.03, -5.63, -4.75, -4.88],
-]
-NORM_05 = [0.609, 0.679, 0.311, 0.451, 0.554, 0.747]
-# sigma_init = 1.0, Beta left out as in the paper.
-PAPER_1 = [
-    [1631, 2454, 3665, 4508, 4473],
-    [3214, 3111, 3227, 2392, 3279],
-    [3423, 3760, 3878, 3793, 4169],
-    [1502, 1630, 1432, 1465, 1462],
-    [2729, 3184, 3348, 1856, 2742],
-    [85.24, 82.91, 90.33, 51.56, 95.62],
-    [-49.92, -49.18, -52.26, -46.91, -45.73],
-    [-6.89, -6.45, -6.36, -4.81, -5.30],
-]
-NORM_1 = [0.373, 0.604, 0.549, 0.435, 0.812]
 
 
-def _norm(table, methods):
-    means = {t: dict(zip(methods, row)) for t, row in zip(TASKS, table)}
-    got = data.minmax_normalised_means(means)
-    return [round(got[m][0], 3) for m in methods], [got[m][1] for m in methods]
+def _paper_norm(sigma_init):
+    got = data.minmax_normalised_means(paper.means(sigma_init))
+    return {m: round(v, 3) for m, (v, _) in got.items()}, {m: n for m, (_, n) in got.items()}
 
 
 def test_norm_row_reproduces_paper_sigma_05():
-    scores, n_tasks = _norm(PAPER_05, METHODS6)
-    assert scores == NORM_05
-    assert n_tasks == [8] * 6
+    scores, n_tasks = _paper_norm(0.5)
+    assert scores == paper.NORM[0.5]
+    assert set(n_tasks.values()) == {8} and list(paper.TABLE1[0.5]) == TASKS
 
 
 def test_norm_row_reproduces_paper_sigma_1():
-    methods = [m for m in METHODS6 if m != "Beta"]
-    scores, _ = _norm(PAPER_1, methods)
-    assert scores[1:] == NORM_1[1:]
+    scores, _ = _paper_norm(1.0)
+    assert "Beta" not in scores
+    assert {m: v for m, v in scores.items() if m != "Gaussian"} == {
+        m: v for m, v in paper.NORM[1.0].items() if m != "Gaussian"
+    }
     # Gaussian comes out 0.37352, printed 0.374 against the paper's 0.373: the sum of
     # its 8 task terms is 0.0042 too high. The printed means are rounded (to the unit
     # for returns > 1000), and within that rounding one term alone, Hopper's
     # (1502 - 1432) / (1630 - 1432), moves by up to 0.007: the paper most likely
     # normalised its unrounded means.
-    exact = data.minmax_normalised_means({t: dict(zip(methods, r)) for t, r in zip(TASKS, PAPER_1)})
+    exact = data.minmax_normalised_means(paper.means(1.0))
     assert exact["Gaussian"][0] == pytest.approx(0.373, abs=6e-4)
 
 
@@ -118,6 +96,9 @@ def test_table1_from_runs_says_what_is_missing(run_set, tmp_path):
     assert "| **Norm** |" in md and "Norm IQM" in md and "Final aBAR" in md
     assert "dog-walk" not in md.split("Tasks:")[0]  # high-dimensional tasks are Fig. 8's
     assert "sigma_init = 1.0" in md and "Beta: no runs" in md  # the sigma 1.0 block has no Beta
+    beside = [part.split("\n\n## ")[0] for part in md.split("beside the paper's Table 1")[1:]]
+    assert len(beside) == 2 and all("| HalfCheetah |" in p and "| Hopper |" in p for p in beside)
+    assert "dog-walk" not in "".join(beside) and "| Beta |" not in beside[1]  # sigma 1.0: no Beta column
     tex = (tmp_path / "out" / "table1.tex").read_text()
     assert r"\textbf{" in tex and r"$\pm$" in tex
     rows = (tmp_path / "out" / "table1.csv").read_text().splitlines()
@@ -131,6 +112,85 @@ def test_table1_norm_row_from_runs_matches_cell_means(run_set, tmp_path):
     means = block.means()
     assert data.minmax_normalised_means(means) == block.norm()
     assert set(means) == {"HalfCheetah", "Hopper", "dog-walk"}
+
+
+def _block(means, sigma_init=0.5, envs=None, methods=METHODS6, **kw):
+    """A Table 1 block whose cells have these means: {row: {method: mean}}."""
+    cells = {
+        (t, m): table1.Cell(np.array([v]), [1], v, 0.0, v, v, v, [])
+        for t, row in means.items()
+        for m, v in row.items()
+    }
+    envs = {t: [(envs or {}).get(t, f"{t}-v4")] for t in means}
+    return table1.Block(sigma_init, "final_return", list(means), list(methods), cells, envs, **kw)
+
+
+def test_beside_the_paper_its_own_means_agree_in_every_task():
+    for sigma in (0.5, 1.0):
+        methods = list(paper.NORM[sigma])
+        a = table1.agreement(_block(paper.means(sigma), sigma, methods=methods))
+        assert a.tasks == TASKS and a.methods == methods
+        for t in TASKS:
+            ours, theirs = a.best(t)
+            assert ours == theirs == max(paper.means(sigma)[t], key=paper.means(sigma)[t].get)
+            assert a.rank_correlation(t) == pytest.approx(1.0)
+        ours, theirs = a.norms()
+        assert ours == theirs == data.minmax_normalised_means(paper.means(sigma))
+    md = "\n".join(table1.agreement_lines(_block(paper.means(0.5))))
+    assert "Same best method on 8 of 8 tasks; mean rank correlation 1.00 over 8 tasks." in md
+    assert "| HalfCheetah | 5165 / 5165 | 5399 / 5399 |" in md
+    assert "| Norm, these cells | 0.609 / 0.609 | 0.679 / 0.679 |" in md
+
+
+def test_beside_the_paper_rank_correlation_and_best_by_hand():
+    half = dict(paper.means(0.5)["HalfCheetah"])  # SA-TG > CAPG > TG > Logit > Gaussian > Beta
+    swapped = {**half, "TGaussian": half["Logit"], "Logit": half["TGaussian"]}
+    ascending = sorted(half.values())
+    reversed_ = {m: ascending[-1 - ascending.index(v)] for m, v in half.items()}  # the best gets the worst's
+    a = table1.agreement(_block({"HalfCheetah": swapped, "Walker2d": {"Gaussian": 2764, "CAPG": 3043}}))
+    # Spearman's rho = 1 - 6 sum d^2 / (n (n^2 - 1)): two neighbours swapped, d^2 = 1 + 1, n = 6
+    assert a.rank_correlation("HalfCheetah") == pytest.approx(1 - 6 * 2 / (6 * 35))
+    assert math.isnan(a.rank_correlation("Walker2d"))  # two methods rank nothing
+    # the paper's best among the methods both have: Gaussian 3153 beats CAPG 2871 on Walker2d
+    assert a.best("Walker2d") == ("CAPG", "Gaussian") and a.theirs["Walker2d"] == {
+        "Gaussian": 3153,
+        "CAPG": 2871,
+    }
+    ours, theirs = a.norms()  # Walker2d: ours CAPG 1, Gaussian 0; the paper's the other way round
+    hc = {m: (v - 4749) / (5554 - 4749) for m, v in half.items()}
+    assert theirs["Gaussian"] == (pytest.approx((hc["Gaussian"] + 1) / 2), 2)
+    assert theirs["Beta"] == (pytest.approx(0.0), 1) and ours["CAPG"] == (
+        pytest.approx((hc["CAPG"] + 1) / 2),
+        2,
+    )
+    assert table1.agreement(_block({"HalfCheetah": reversed_})).rank_correlation(
+        "HalfCheetah"
+    ) == pytest.approx(-1)
+    md = "\n".join(
+        table1.agreement_lines(_block({"HalfCheetah": swapped, "Walker2d": {"Gaussian": 1, "CAPG": 2}}))
+    )
+    assert "| Walker2d | 1.00 / 3153 | 2.00 / 2871 | - / 2622 |" in md and "| CAPG / Gaussian | - |" in md
+    assert "Same best method on 1 of 2 tasks; mean rank correlation 0.94 over 1 task." in md
+
+
+def test_beside_the_paper_only_what_it_has():
+    """The paper has v4 tasks, sigma_init 0.5 and 1.0 (no Beta at 1.0) and the default settings only."""
+    both = {"HalfCheetah": paper.means(0.5)["HalfCheetah"], "Pusher-v5": {"Gaussian": -30.0, "CAPG": -31.0}}
+    a = table1.agreement(_block(both, envs={"Pusher-v5": "Pusher-v5"}))
+    assert a.tasks == ["HalfCheetah"]  # v5 simulates otherwise than the paper's v4
+    a = table1.agreement(_block({"HalfCheetah": paper.means(0.5)["HalfCheetah"]}, 1.0))
+    assert "Beta" not in a.methods and "Beta" not in a.ours["HalfCheetah"]
+    assert table1.agreement(_block({"HalfCheetah": {"Gaussian": 1.0, "CAPG": 2.0}}, 0.3)) is None
+    assert table1.agreement(_block({"HalfCheetah": {"Gaussian": 1.0}}, settings=("num-steps128",))) is None
+    abar = _block({"HalfCheetah": {"Gaussian": 0.2}})
+    abar.metric = "final_abar"
+    assert table1.agreement(abar) is None and table1.agreement_lines(abar) == []
+    assert (
+        table1.agreement_lines(
+            _block({"dog-walk": {"Gaussian": 1.0}}, envs={"dog-walk": "dm_control/dog-walk-v0"})
+        )
+        == []
+    )
 
 
 # --------------------------------------------------------------------------- analytic figures

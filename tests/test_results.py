@@ -47,3 +47,15 @@ def test_results_of_two_budgets_are_refused_and_the_reduced_budget_gives_the_com
     table1.main([str(RESULTS), "--out", str(tmp_path), "--total-timesteps", "300000"])
     for name in ("table1.md", "table1.csv"):
         assert (tmp_path / name).read_text() == (RESULTS / name).read_text(), name
+
+
+@pytest.mark.skipif(not (RESULTS / "full" / "runs").is_dir(), reason="no committed 1M-step runs")
+def test_committed_full_grid_table_is_what_its_finished_runs_give(tmp_path):
+    """results/full/table1.* are Table 1 of the full grid's runs committed so far: those plots.archive
+    readied (episodes.csv.xz), never a run still training or interrupted beside them in a checkout."""
+    full = RESULTS / "full"
+    finished = sorted(p.parent for p in (full / "runs").glob("*/episodes.csv.xz"))
+    assert finished
+    table1.main([*map(str, finished), "--out", str(tmp_path)])
+    for name in ("table1.md", "table1.csv"):
+        assert (tmp_path / name).read_text() == (full / name).read_text(), name
