@@ -1,11 +1,14 @@
-"""The paper's Table 1 as printed (final return, mean and standard error over 10 seeds), so that a
-table of runs can be set beside it: "Truncated Gaussian Policy for Debiased Continuous Control",
-AAAI 2025, Table 1, upper block (sigma_init = 0.5) and lower block (sigma_init = 1.0, no Beta: its
-standard deviation cannot reach 1). Its tasks are the MuJoCo v4 ones (ENV_VERSION)."""
+"""The paper's Table 1 as printed (final return over 10 seeds: the mean, and the spread it prints after
+"±", which it does not name), so that a table of runs can be set beside it: "Truncated Gaussian Policy
+for Debiased Continuous Control", AAAI 2025, Table 1, upper block (sigma_init = 0.5) and lower block
+(sigma_init = 1.0, no Beta: its standard deviation cannot reach 1). Its tasks are the MuJoCo v4 ones
+(ENV_VERSION). It states no step budget; runs are set beside it at TOTAL_TIMESTEPS, CleanRL's default,
+which the presets take as its."""
 
 from __future__ import annotations
 
 ENV_VERSION = "v4"
+TOTAL_TIMESTEPS = 1_000_000
 TASKS = ("HalfCheetah", "Walker2d", "Ant", "Hopper", "Humanoid", "Swimmer", "Pusher", "Reacher")
 
 _METHODS_05 = ("Gaussian", "CAPG", "Beta", "Logit", "TGaussian", "SA-TGaussian")
@@ -36,9 +39,10 @@ def _table(methods, rows) -> dict[str, dict[str, tuple[float, float]]]:
     return {task: dict(zip(methods, row)) for task, row in zip(TASKS, rows)}
 
 
-# TABLE1[sigma_init][task][method] = (mean, standard error)
+# TABLE1[sigma_init][task][method] = (mean, the spread printed after it)
 TABLE1 = {0.5: _table(_METHODS_05, _ROWS_05), 1.0: _table(_METHODS_1, _ROWS_1)}
-# The Norm row it prints (plots.data.minmax_normalised_means of its means gives it back).
+# The Norm row it prints. plots.data.minmax_normalised_means of its means gives it back to the third
+# decimal but for Gaussian at sigma_init 1.0 (0.37352: the paper normalised its unrounded means).
 NORM = {
     0.5: dict(zip(_METHODS_05, (0.609, 0.679, 0.311, 0.451, 0.554, 0.747))),
     1.0: dict(zip(_METHODS_1, (0.373, 0.604, 0.549, 0.435, 0.812))),

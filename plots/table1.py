@@ -180,6 +180,9 @@ class Agreement:
     methods: list[str]  # the block's methods the paper's table has
     ours: dict[str, dict[str, float]]  # task -> method -> mean, the cells with a score
     theirs: dict[str, dict[str, float]]  # the paper's means of the same cells
+    notes: dict[
+        tuple[str, str], str
+    ]  # (task, method) -> " (7 seeds)", " (1 of 10 diverged)": a cell short of seeds
 
     def best(self, task: str) -> tuple[str | None, str | None]:
         """The best method of the task by our means and by the paper's, among the same methods."""
@@ -196,27 +199,41 @@ class Agreement:
         return float(stats.spearmanr(a, b).statistic)
 
     def norms(self) -> tuple[dict[str, tuple[float, int]], dict[str, tuple[float, int]]]:
-        """The Norm row of ours and of the paper's means, each over these cells only (the paper's own
-        printed row when every cell of its table is there)."""
+        """The Norm row of ours and of the paper's means, each over these cells only (when every cell of
+        its table is there, the paper's printed row to its third decimal, but at sigma_init 1.0 Gaussian's:
+        plots.paper)."""
         return minmax_normalised_means(self.ours), minmax_normalised_means(self.theirs)
 
 
+def paper_block(block: Block) -> bool:
+    """Whether the paper's Table 1 has this block: final return, its sigma_init, no trainer settings."""
+    return block.metric == "final_return" and not block.settings and block.sigma_init in paper.TABLE1
+
+
 def agreement(block: Block) -> Agreement | None:
-    """None for a block the paper has no table for: aBAR, another sigma_init, trainer settings."""
-    if block.metric != "final_return" or block.settings or block.sigma_init not in paper.TABLE1:
+    """None for a block the paper has no table for: aBAR, another sigma_init, trainer settings, another
+    budget than TOTAL_TIMESTEPS (see agreement_lines)."""
+    if not paper_block(block) or block.total_timesteps != paper.TOTAL_TIMESTEPS:
         return None
     theirs = paper.means(block.sigma_init)
     methods = [m for m in block.methods if m in next(iter(theirs.values()))]
-    ours, same = {}, {}
+    most = max((len(c.seeds) + len(c.diverged) for c in block.cells.values()), default=0)
+    ours, same, notes = {}, {}, {}
     for t in block.tasks:
-        [env] = block.envs[t]
-        if env != f"{task_name(env)}-{paper.ENV_VERSION}" or task_name(env) not in theirs:
+        envs = block.envs[t]
+        if len(envs) != 1 or envs[0] != f"{task_name(envs[0])}-{paper.ENV_VERSION}":
             continue
-        cells = {m: block.cells.get((t, m)) for m in methods}
-        row = {m: c.mean for m, c in cells.items() if c is not None and np.isfinite(c.mean)}
-        if row:
-            ours[t], same[t] = row, {m: theirs[task_name(env)][m] for m in row}
-    return Agreement(block.sigma_init, list(ours), methods, ours, same)
+        if task_name(envs[0]) not in theirs:
+            continue
+        cells = {m: c for m in methods if (c := block.cells.get((t, m))) is not None and np.isfinite(c.mean)}
+        if cells:
+            ours[t] = {m: c.mean for m, c in cells.items()}
+            same[t] = {m: theirs[task_name(envs[0])][m] for m in cells}
+        for m, c in cells.items():
+            short = f" ({len(c.seeds)} seeds)" if len(c.seeds) + len(c.diverged) < most else ""
+            if short or c.diverged:
+                notes[(t, m)] = short + c.note()
+    return Agreement(block.sigma_init, list(ours), methods, ours, same, notes)
 
 
 def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
@@ -226,7 +243,10 @@ def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
     rows = []
     for t in a.tasks:
         paper_row = paper.means(a.sigma_init)[task_name(t)]
-        cells = [f"{fmt(a.ours[t].get(m, math.nan))} / {fmt(paper_row[m])}" for m in a.methods]
+        cells = [
+            f"{fmt(a.ours[t].get(m, math.nan))}{a.notes.get((t, m), '')} / {fmt(paper_row[m])}"
+            for m in a.methods
+        ]
         ours_best, their_best = a.best(t)
         best = f"{ours_best} / {their_best}" if ours_best else "-"
         rho = a.rank_correlation(t)
@@ -246,23 +266,28 @@ def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
 
 
 def agreement_lines(block: Block) -> list[str]:
-    """The Markdown section beside the paper for a block it has a table for; [] for another."""
+    """The Markdown section beside the paper for a block it has a table for; [] for another, or a line
+    saying why not for one of another budget."""
     a = agreement(block)
+    if paper_block(block) and block.total_timesteps != paper.TOTAL_TIMESTEPS:
+        steps = f"{block.total_timesteps} steps a run" if block.total_timesteps else "an unrecorded budget"
+        why = f"{steps}, not the {paper.TOTAL_TIMESTEPS} (CleanRL's default, taken as the paper's) it is compared at"
+        return [f"Not set beside the paper's Table 1: {why}.", ""]
     if a is None or not a.tasks:
         return []
     header, rows = agreement_rows(a)
     same = [t for t in a.tasks if a.best(t)[0] and a.best(t)[0] == a.best(t)[1]]
     ranked = [t for t in a.tasks if a.best(t)[0]]
     rhos = [r for r in map(a.rank_correlation, a.tasks) if np.isfinite(r)]
-    budget = f"{block.total_timesteps} steps a run" if block.total_timesteps else "its budget"
     correlation = (
         f"; mean rank correlation {np.mean(rhos):.2f} over {len(rhos)} task{'s' * (len(rhos) > 1)}"
         if rhos
         else ""
     )
     note = (
-        f"Ours at {budget} (the paper states none), over the cells with a score; a best method is the best of "
-        "the methods both have, and the rank correlation is Spearman's of the methods' means. "
+        f"Ours at {block.total_timesteps} steps a run (CleanRL's default; the paper states none), over the cells "
+        "with a score (a cell short of seeds says so); a best method is the best of the methods both have, and "
+        "the rank correlation is Spearman's of the methods' means. "
         f"Same best method on {len(same)} of {len(ranked)} tasks{correlation}."
     )
     title = f"## Final return, {block.title}: beside the paper's Table 1 (ours / the paper's mean)\n"

@@ -96,14 +96,23 @@ def test_table1_from_runs_says_what_is_missing(run_set, tmp_path):
     assert "| **Norm** |" in md and "Norm IQM" in md and "Final aBAR" in md
     assert "dog-walk" not in md.split("Tasks:")[0]  # high-dimensional tasks are Fig. 8's
     assert "sigma_init = 1.0" in md and "Beta: no runs" in md  # the sigma 1.0 block has no Beta
-    beside = [part.split("\n\n## ")[0] for part in md.split("beside the paper's Table 1")[1:]]
-    assert len(beside) == 2 and all("| HalfCheetah |" in p and "| Hopper |" in p for p in beside)
-    assert "dog-walk" not in "".join(beside) and "| Beta |" not in beside[1]  # sigma 1.0: no Beta column
+    # the synthetic runs' budget is not the one the paper is compared at: each block says so
+    assert md.count("Not set beside the paper's Table 1: 2048 steps a run, not the 1000000") == 2
     tex = (tmp_path / "out" / "table1.tex").read_text()
     assert r"\textbf{" in tex and r"$\pm$" in tex
     rows = (tmp_path / "out" / "table1.csv").read_text().splitlines()
     assert rows[0].startswith("sigma_init,metric,task")
     assert any(",Norm," in r for r in rows)
+
+
+def test_table1_from_runs_beside_the_paper(run_set, tmp_path, monkeypatch):
+    monkeypatch.setattr(paper, "TOTAL_TIMESTEPS", 2048)  # the synthetic runs' budget
+    assert table1.main([str(run_set), "--out", str(tmp_path / "out"), "--reps", "200"]) == 0
+    md = (tmp_path / "out" / "table1.md").read_text()
+    beside = [part.split("\n\n## ")[0] for part in md.split("beside the paper's Table 1")[1:]]
+    assert len(beside) == 2 and all("| HalfCheetah |" in p and "| Hopper |" in p for p in beside)
+    assert "dog-walk" not in "".join(beside) and "| Beta |" not in beside[1]  # sigma 1.0: no Beta column
+    assert "Not set beside" not in md
 
 
 def test_table1_norm_row_from_runs_matches_cell_means(run_set, tmp_path):
@@ -122,7 +131,23 @@ def _block(means, sigma_init=0.5, envs=None, methods=METHODS6, **kw):
         for m, v in row.items()
     }
     envs = {t: [(envs or {}).get(t, f"{t}-v4")] for t in means}
+    kw.setdefault("total_timesteps", paper.TOTAL_TIMESTEPS)
     return table1.Block(sigma_init, "final_return", list(means), list(methods), cells, envs, **kw)
+
+
+def test_paper_table_as_printed():
+    """Each row's largest mean is the method the paper prints in bold, and the budget it is compared at
+    is the presets' (the paper states none)."""
+    bold = {
+        0.5: ["SA-TGaussian", "SA-TGaussian", "TGaussian", "TGaussian", "Beta", "CAPG", "Gaussian", "TGaussian"],
+        1.0: ["TGaussian", "SA-TGaussian", "SA-TGaussian", "CAPG", "Logit", "SA-TGaussian", "SA-TGaussian",
+              "TGaussian"],
+    }  # fmt: skip
+    for sigma, methods in bold.items():
+        means = paper.means(sigma)
+        assert [max(means[t], key=means[t].get) for t in TASKS] == methods
+        assert all(se > 0 for row in paper.TABLE1[sigma].values() for _, se in row.values())
+    assert paper.TOTAL_TIMESTEPS == DEFAULT_TIMESTEPS
 
 
 def test_beside_the_paper_its_own_means_agree_in_every_task():
@@ -173,6 +198,28 @@ def test_beside_the_paper_rank_correlation_and_best_by_hand():
     assert "Same best method on 1 of 2 tasks; mean rank correlation 0.94 over 1 task." in md
 
 
+def test_beside_the_paper_at_sigma_1_and_with_short_cells():
+    md = "\n".join(table1.agreement_lines(_block(paper.means(1.0), 1.0, methods=list(paper.NORM[1.0]))))
+    assert "| HalfCheetah | 1631 / 1631 | 2454 / 2454 | 3665 / 3665 |" in md
+    assert "| Norm, the paper's 8 tasks | 0.373 | 0.604 | 0.549 | 0.435 | 0.812 |" in md
+    block = _block(
+        {"HalfCheetah": paper.means(0.5)["HalfCheetah"], "Hopper": {"Gaussian": 1000.0, "CAPG": 900.0}}
+    )
+    seeds = list(range(1, 11))
+    for (t, m), c in block.cells.items():
+        c.seeds = seeds[:7] if (t, m) == ("HalfCheetah", "Beta") else seeds
+    nan = math.nan
+    block.cells[("Hopper", "Beta")] = table1.Cell(
+        np.array([]), [], nan, nan, nan, nan, nan, seeds
+    )  # all diverged
+    block.cells[("Hopper", "CAPG")].seeds, block.cells[("Hopper", "CAPG")].diverged = seeds[:9], [10]
+    a = table1.agreement(block)
+    assert "Beta" not in a.ours["Hopper"] and a.best("Hopper") == ("Gaussian", "CAPG")
+    md = "\n".join(table1.agreement_lines(block))
+    assert "| 4749 (7 seeds) / 4749 |" in md
+    assert "| Hopper | 1000 / 1705 | 900.0 (1 of 10 diverged) / 1723 | - / 1448 |" in md
+
+
 def test_beside_the_paper_only_what_it_has():
     """The paper has v4 tasks, sigma_init 0.5 and 1.0 (no Beta at 1.0) and the default settings only."""
     both = {"HalfCheetah": paper.means(0.5)["HalfCheetah"], "Pusher-v5": {"Gaussian": -30.0, "CAPG": -31.0}}
@@ -191,6 +238,14 @@ def test_beside_the_paper_only_what_it_has():
         )
         == []
     )
+    # Pusher-v4 named by its env id beside Pusher-v5: the v4 row is the paper's Pusher
+    two = _block({"Pusher-v4": {"Gaussian": -30.0, "CAPG": -31.0}, "Pusher-v5": {"Gaussian": -30.0}},
+                 envs={"Pusher-v4": "Pusher-v4", "Pusher-v5": "Pusher-v5"})  # fmt: skip
+    assert "| Pusher-v4 | -30.00 / -38.20 | -31.00 / -42.34 |" in "\n".join(table1.agreement_lines(two))
+    reduced = _block({"HalfCheetah": paper.means(0.5)["HalfCheetah"]}, total_timesteps=300_000)
+    assert table1.agreement(reduced) is None
+    why = "300000 steps a run, not the 1000000 (CleanRL's default, taken as the paper's) it is compared at"
+    assert table1.agreement_lines(reduced) == [f"Not set beside the paper's Table 1: {why}.", ""]
 
 
 # --------------------------------------------------------------------------- analytic figures

@@ -13,7 +13,7 @@ RESULTS = Path(__file__).resolve().parent.parent / "results"
 @pytest.mark.skipif(not (RESULTS / "runs").is_dir(), reason="no committed results")
 def test_committed_table_matches_what_the_script_makes(tmp_path):
     table1.main([str(RESULTS / "runs"), "--out", str(tmp_path)])
-    for name in ("table1.md", "table1.csv"):
+    for name in ("table1.md", "table1.csv", "table1.tex"):
         assert (tmp_path / name).read_text() == (RESULTS / name).read_text(), name
 
 
@@ -57,5 +57,6 @@ def test_committed_full_grid_table_is_what_its_finished_runs_give(tmp_path):
     finished = sorted(p.parent for p in (full / "runs").glob("*/episodes.csv.xz"))
     assert finished
     table1.main([*map(str, finished), "--out", str(tmp_path)])
-    for name in ("table1.md", "table1.csv"):
+    assert "Left out" not in (tmp_path / "table1.md").read_text()  # which would name this machine's paths
+    for name in ("table1.md", "table1.csv", "table1.tex"):
         assert (tmp_path / name).read_text() == (full / name).read_text(), name
