@@ -39,7 +39,8 @@ def _table(methods, rows) -> dict[str, dict[str, tuple[float, float]]]:
     return {task: dict(zip(methods, row)) for task, row in zip(TASKS, rows)}
 
 
-# TABLE1[sigma_init][task][method] = (mean, the spread printed after it)
+# Its columns at each sigma_init; TABLE1[sigma_init][task][method] = (mean, the spread printed after it)
+METHODS = {0.5: _METHODS_05, 1.0: _METHODS_1}
 TABLE1 = {0.5: _table(_METHODS_05, _ROWS_05), 1.0: _table(_METHODS_1, _ROWS_1)}
 # The Norm row it prints. plots.data.minmax_normalised_means of its means gives it back to the third
 # decimal but for Gaussian at sigma_init 1.0 (0.37352: the paper normalised its unrounded means).

@@ -180,9 +180,8 @@ class Agreement:
     methods: list[str]  # the block's methods the paper's table has
     ours: dict[str, dict[str, float]]  # task -> method -> mean, the cells with a score
     theirs: dict[str, dict[str, float]]  # the paper's means of the same cells
-    notes: dict[
-        tuple[str, str], str
-    ]  # (task, method) -> " (7 seeds)", " (1 of 10 diverged)": a cell short of seeds
+    # (task, method) -> " (7 seeds)", " (1 of 10 diverged)": a cell short of seeds
+    notes: dict[tuple[str, str], str]
 
     def best(self, task: str) -> tuple[str | None, str | None]:
         """The best method of the task by our means and by the paper's, among the same methods."""
@@ -216,19 +215,18 @@ def agreement(block: Block) -> Agreement | None:
     if not paper_block(block) or block.total_timesteps != paper.TOTAL_TIMESTEPS:
         return None
     theirs = paper.means(block.sigma_init)
-    methods = [m for m in block.methods if m in next(iter(theirs.values()))]
+    methods = [m for m in block.methods if m in paper.METHODS[block.sigma_init]]
     most = max((len(c.seeds) + len(c.diverged) for c in block.cells.values()), default=0)
     ours, same, notes = {}, {}, {}
     for t in block.tasks:
         envs = block.envs[t]
-        if len(envs) != 1 or envs[0] != f"{task_name(envs[0])}-{paper.ENV_VERSION}":
-            continue
-        if task_name(envs[0]) not in theirs:
+        task = task_name(envs[0])
+        if len(envs) != 1 or envs[0] != f"{task}-{paper.ENV_VERSION}" or task not in theirs:
             continue
         cells = {m: c for m in methods if (c := block.cells.get((t, m))) is not None and np.isfinite(c.mean)}
         if cells:
             ours[t] = {m: c.mean for m, c in cells.items()}
-            same[t] = {m: theirs[task_name(envs[0])][m] for m in cells}
+            same[t] = {m: theirs[task][m] for m in cells}
         for m, c in cells.items():
             short = f" ({len(c.seeds)} seeds)" if len(c.seeds) + len(c.diverged) < most else ""
             if short or c.diverged:
@@ -241,8 +239,9 @@ def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
     the rank correlation per task, and the Norm rows."""
     header = ["task", *a.methods, "best (ours / paper)", "rank correlation"]
     rows = []
+    theirs = paper.means(a.sigma_init)
     for t in a.tasks:
-        paper_row = paper.means(a.sigma_init)[task_name(t)]
+        paper_row = theirs[task_name(t)]
         cells = [
             f"{fmt(a.ours[t].get(m, math.nan))}{a.notes.get((t, m), '')} / {fmt(paper_row[m])}"
             for m in a.methods
@@ -268,16 +267,17 @@ def agreement_rows(a: Agreement) -> tuple[list[str], list[list[str]]]:
 def agreement_lines(block: Block) -> list[str]:
     """The Markdown section beside the paper for a block it has a table for; [] for another, or a line
     saying why not for one of another budget."""
-    a = agreement(block)
     if paper_block(block) and block.total_timesteps != paper.TOTAL_TIMESTEPS:
         steps = f"{block.total_timesteps} steps a run" if block.total_timesteps else "an unrecorded budget"
         why = f"{steps}, not the {paper.TOTAL_TIMESTEPS} (CleanRL's default, taken as the paper's) it is compared at"
         return [f"Not set beside the paper's Table 1: {why}.", ""]
+    a = agreement(block)
     if a is None or not a.tasks:
         return []
     header, rows = agreement_rows(a)
-    same = [t for t in a.tasks if a.best(t)[0] and a.best(t)[0] == a.best(t)[1]]
-    ranked = [t for t in a.tasks if a.best(t)[0]]
+    bests = [a.best(t) for t in a.tasks]
+    ranked = [ours for ours, _ in bests if ours]
+    same = [ours for ours, theirs in bests if ours and ours == theirs]
     rhos = [r for r in map(a.rank_correlation, a.tasks) if np.isfinite(r)]
     correlation = (
         f"; mean rank correlation {np.mean(rhos):.2f} over {len(rhos)} task{'s' * (len(rhos) > 1)}"
