@@ -228,7 +228,8 @@ def agreement(block: Block) -> Agreement | None:
             ours[t] = {m: c.mean for m, c in cells.items()}
             same[t] = {m: theirs[task][m] for m in cells}
         for m, c in cells.items():
-            short = f" ({len(c.seeds)} seeds)" if len(c.seeds) + len(c.diverged) < most else ""
+            n = len(c.seeds)
+            short = f" ({n} seed{'' if n == 1 else 's'})" if n + len(c.diverged) < most else ""
             if short or c.diverged:
                 notes[(t, m)] = short + c.note()
     return Agreement(block.sigma_init, list(ours), methods, ours, same, notes)

@@ -207,7 +207,7 @@ def test_beside_the_paper_at_sigma_1_and_with_short_cells():
     )
     seeds = list(range(1, 11))
     for (t, m), c in block.cells.items():
-        c.seeds = seeds[:7] if (t, m) == ("HalfCheetah", "Beta") else seeds
+        c.seeds = {("HalfCheetah", "Beta"): seeds[:7], ("HalfCheetah", "CAPG"): seeds[:1]}.get((t, m), seeds)
     nan = math.nan
     block.cells[("Hopper", "Beta")] = table1.Cell(
         np.array([]), [], nan, nan, nan, nan, nan, seeds
@@ -217,6 +217,7 @@ def test_beside_the_paper_at_sigma_1_and_with_short_cells():
     assert "Beta" not in a.ours["Hopper"] and a.best("Hopper") == ("Gaussian", "CAPG")
     md = "\n".join(table1.agreement_lines(block))
     assert "| 4749 (7 seeds) / 4749 |" in md
+    assert "| 5399 (1 seed) / 5399 |" in md
     assert "| Hopper | 1000 / 1705 | 900.0 (1 of 10 diverged) / 1723 | - / 1448 |" in md
 
 
