@@ -8,7 +8,7 @@ settings passed through the sweep after `--`, e.g. num-steps128) found:
 - mean +- standard error of final_return across seeds, the best mean in bold, and the
   paper's Norm row (per task min-max normalise the method means, average over tasks);
 - beyond the paper, the interquartile mean with 95% stratified-bootstrap CIs (rliable's
-  methodology), per cell and for the normalised scores of all tasks together;
+  methodology), per cell and for the normalised scores of all tasks together, the best IQM in bold;
 - the same tables for final aBAR (no bold or Norm row: lower is not simply better);
 - the final returns beside the paper's Table 1 (plots.paper), per task and for the Norm row, with
   each task's best method and the rank correlation of the methods, for its two sigma_init.
@@ -125,8 +125,10 @@ class Block:
                 out[m] = iqm_ci(strata, reps=reps)
         return out
 
-    def best(self, task: str) -> str | None:
-        row = {m: c.mean for (t, m), c in self.cells.items() if t == task and np.isfinite(c.mean)}
+    def best(self, task: str, by: str = "mean") -> str | None:
+        """The task's best method by the cells' mean, or by their IQM (`by="iqm"`, the IQM table's bold)."""
+        scores = {m: getattr(c, by) for (t, m), c in self.cells.items() if t == task}
+        row = {m: v for m, v in scores.items() if np.isfinite(v)}
         return max(row, key=row.get) if len(row) > 1 else None
 
 
@@ -337,7 +339,7 @@ def rows_of(block: Block, kind: str, reps: int) -> tuple[list[str], list[list[st
     text, bold = [], []
     is_return = block.metric == "final_return"
     for t in block.tasks:
-        best = block.best(t) if is_return else None
+        best = block.best(t, by=kind) if is_return else None
         cells = [block.cells.get((t, m)) for m in block.methods]
         text.append([t] + [(fmt_mean_se if kind == "mean" else fmt_iqm)(c, block.metric) for c in cells])
         bold.append([False] + [m == best for m in block.methods])
