@@ -137,14 +137,13 @@ def _block(means, sigma_init=0.5, envs=None, methods=METHODS6, **kw):
 
 def test_iqm_table_bolds_the_best_iqm_and_the_mean_table_the_best_mean():
     """One outlying seed lifts A's mean above B's but not its IQM: each table bolds its own statistic."""
-    a_seeds, b_seeds = np.array([0.0, 10.0, 10.0, 1000.0]), np.full(4, 50.0)
-    cells = {
-        ("HalfCheetah", m): table1.Cell(v, [1, 2, 3, 4], v.mean(), 0.0, data.iqm(v), v.min(), v.max(), [])
-        for m, v in (("Gaussian", a_seeds), ("CAPG", b_seeds))
-    }
-    block = table1.Block(0.5, "final_return", ["HalfCheetah"], ["Gaussian", "CAPG"], cells,
-                         {"HalfCheetah": ["HalfCheetah-v4"]}, total_timesteps=paper.TOTAL_TIMESTEPS)  # fmt: skip
-    assert cells[("HalfCheetah", "Gaussian")].mean > 50.0 > cells[("HalfCheetah", "Gaussian")].iqm
+    block = _block({"HalfCheetah": {"Gaussian": 0.0, "CAPG": 0.0}}, methods=["Gaussian", "CAPG"])
+    for m, v in (("Gaussian", np.array([0.0, 10.0, 10.0, 1000.0])), ("CAPG", np.full(4, 50.0))):
+        block.cells[("HalfCheetah", m)] = table1.Cell(
+            v, [1, 2, 3, 4], v.mean(), 0.0, data.iqm(v), v.min(), v.max(), []
+        )
+    gaussian = block.cells[("HalfCheetah", "Gaussian")]
+    assert gaussian.mean > 50.0 > gaussian.iqm
     for kind, bold_method in (("mean", "Gaussian"), ("iqm", "CAPG")):
         header, _, bold = table1.rows_of(block, kind, reps=100)
         assert [m for m, b in zip(header[1:], bold[0][1:]) if b] == [bold_method]
