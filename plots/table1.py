@@ -59,6 +59,7 @@ from tgppo.variants import LABELS, TABLE1_LABELS
 
 METRICS = {"final_return": "Final return", "final_abar": "Final aBAR"}
 PM = " ± "
+ONE_SEED = " (1 seed)"  # in place of a spread one seed cannot have
 
 
 @dataclass
@@ -72,6 +73,11 @@ class Cell:
     iqm_high: float
     diverged: list[int]  # seeds whose runs diverged: no score, but not missing either
 
+    @property
+    def scored(self) -> int:
+        """Complete seeds with a final score (the Missing list names any without one)."""
+        return int(np.isfinite(self.values).sum())
+
     def note(self) -> str:
         n = len(self.seeds) + len(self.diverged)
         return f" ({len(self.diverged)} of {n} diverged)" if self.diverged else ""
@@ -83,7 +89,10 @@ def make_cell(runs: list[Run], metric: str, reps: int) -> Cell:
     mean, se = mean_se(values)
     point, lo, hi = iqm_ci(values, reps=reps)
     diverged = sorted(r.seed for r in runs if r.status == "diverged")
-    return Cell(values, sorted(r.seed for r in complete), mean, se, point, lo, hi, diverged)
+    cell = Cell(values, sorted(r.seed for r in complete), mean, se, point, lo, hi, diverged)
+    if cell.scored == 1:  # one score has no spread: none, rather than a measured zero
+        cell.se = cell.iqm_low = cell.iqm_high = np.nan
+    return cell
 
 
 @dataclass
@@ -314,14 +323,19 @@ def fmt(x: float, metric: str = "final_return") -> str:
 def fmt_mean_se(c: Cell | None, metric: str) -> str:
     if c is None:
         return "-"
-    return (f"{fmt(c.mean, metric)}{PM}{fmt(c.se, metric)}" if c.seeds else "-") + c.note()
+    if not c.seeds:
+        return "-" + c.note()
+    spread = ONE_SEED if c.scored == 1 else f"{PM}{fmt(c.se, metric)}"
+    return fmt(c.mean, metric) + spread + c.note()
 
 
 def fmt_iqm(c: Cell | None, metric: str) -> str:
     if c is None:
         return "-"
-    scores = f"{fmt(c.iqm, metric)} [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
-    return (scores if c.seeds else "-") + c.note()
+    if not c.seeds:
+        return "-" + c.note()
+    ci = ONE_SEED if c.scored == 1 else f" [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
+    return fmt(c.iqm, metric) + ci + c.note()
 
 
 def fmt_sigma(x: float) -> str:

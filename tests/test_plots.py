@@ -3,6 +3,7 @@ and every figure and table written from a small synthetic run set."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import shutil
@@ -103,6 +104,32 @@ def test_table1_from_runs_says_what_is_missing(run_set, tmp_path):
     rows = (tmp_path / "out" / "table1.csv").read_text().splitlines()
     assert rows[0].startswith("sigma_init,metric,task")
     assert any(",Norm," in r for r in rows)
+
+
+def test_table1_gives_one_seed_no_spread(run_set, tmp_path):
+    """A cell of one seed has its score and "(1 seed)", never a "± 0.00" or an interval [x, x] that
+    would read as a measured zero; two seeds keep theirs."""
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    for s in (2, 3):
+        shutil.rmtree(runs_dir / f"Hopper-v4__capg__s{s}")
+    shutil.rmtree(runs_dir / "Hopper-v4__beta__s3")
+    assert table1.main([str(runs_dir), "--out", str(tmp_path / "out"), "--reps", "200"]) == 0
+    runs, _ = data.load_runs([runs_dir])
+    [block] = [b for b in table1.build_blocks(runs, "final_return", METHODS6, 200) if b.sigma_init == 0.5]
+    one, two = block.cells[("Hopper", "CAPG")], block.cells[("Hopper", "Beta")]
+    assert (one.scored, two.scored) == (1, 2) and two.se > 0 and two.iqm_low < two.iqm_high
+    md = (tmp_path / "out" / "table1.md").read_text()
+    hopper = [r.split(" | ") for r in md.splitlines() if r.startswith("| Hopper | ")]
+    header = next(r for r in md.splitlines() if r.startswith("| sigma_init = 0.5 |")).split(" | ")
+    capg, beta = header.index("CAPG"), header.index("Beta")
+    mean_row, iqm_row = hopper[0], hopper[1]  # the return tables, mean then IQM
+    assert mean_row[capg].strip("* ") == table1.fmt(one.mean) + " (1 seed)"
+    assert iqm_row[capg].strip("* ") == table1.fmt(one.iqm) + " (1 seed)"
+    assert mean_row[beta].strip("* ") == f"{table1.fmt(two.mean)} ± {table1.fmt(two.se)}"
+    assert "[" in iqm_row[beta] and "±" not in mean_row[capg] and "[" not in iqm_row[capg]
+    rows = list(csv.DictReader((tmp_path / "out" / "table1.csv").open()))
+    capg_row = next(r for r in rows if r["task"] == "Hopper" and r["method"] == "CAPG")
+    assert capg_row["n"] == "1" and capg_row["mean"] and capg_row["se"] == capg_row["iqm_low"] == ""  # NaN
 
 
 def test_table1_from_runs_beside_the_paper(run_set, tmp_path, monkeypatch):
