@@ -59,7 +59,6 @@ from tgppo.variants import LABELS, TABLE1_LABELS
 
 METRICS = {"final_return": "Final return", "final_abar": "Final aBAR"}
 PM = " ± "
-ONE_SEED = " (1 seed)"  # in place of a spread one seed cannot have
 
 
 @dataclass
@@ -131,7 +130,10 @@ class Block:
                 if (t, m) in self.cells
             ]
             if strata:
-                out[m] = iqm_ci(strata, reps=reps)
+                point, low, high = iqm_ci(strata, reps=reps)
+                if all(np.isfinite(s).sum() < 2 for s in strata):  # one score a task: nothing to resample
+                    low = high = np.nan
+                out[m] = (point, low, high)
         return out
 
     def best(self, task: str, by: str = "mean") -> str | None:
@@ -320,21 +322,26 @@ def fmt(x: float, metric: str = "final_return") -> str:
     return f"{x:.{min(2, max(0, 4 - digits))}f}"
 
 
+def one_seed(c: Cell) -> str:
+    """In place of the spread one score cannot have (a zero would read as measured)."""
+    return " (1 seed)" if len(c.seeds) == 1 else f" (1 of {len(c.seeds)} seeds scored)"
+
+
 def fmt_mean_se(c: Cell | None, metric: str) -> str:
     if c is None:
         return "-"
-    if not c.seeds:
+    if not c.scored:
         return "-" + c.note()
-    spread = ONE_SEED if c.scored == 1 else f"{PM}{fmt(c.se, metric)}"
+    spread = one_seed(c) if c.scored == 1 else f"{PM}{fmt(c.se, metric)}"
     return fmt(c.mean, metric) + spread + c.note()
 
 
 def fmt_iqm(c: Cell | None, metric: str) -> str:
     if c is None:
         return "-"
-    if not c.seeds:
+    if not c.scored:
         return "-" + c.note()
-    ci = ONE_SEED if c.scored == 1 else f" [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
+    ci = one_seed(c) if c.scored == 1 else f" [{fmt(c.iqm_low, metric)}, {fmt(c.iqm_high, metric)}]"
     return fmt(c.iqm, metric) + ci + c.note()
 
 
@@ -345,6 +352,10 @@ def fmt_sigma(x: float) -> str:
 def _norm_text(score: float, n: int, n_tasks: int) -> str:
     # A method missing on some tasks is averaged over fewer: say over how many.
     return f"{score:.3f}" if n == n_tasks else f"{score:.3f} ({n}/{n_tasks} tasks)"
+
+
+def _norm_iqm_text(point: float, low: float, high: float) -> str:
+    return f"{point:.3f} [{low:.3f}, {high:.3f}]" if np.isfinite(low) else f"{point:.3f} (1 seed a task)"
 
 
 def rows_of(block: Block, kind: str, reps: int) -> tuple[list[str], list[list[str]], list[list[bool]]]:
@@ -367,10 +378,7 @@ def rows_of(block: Block, kind: str, reps: int) -> tuple[list[str], list[list[st
         else:
             agg = block.norm_iqm(reps)
             norm = {m: v[0] for m, v in agg.items()}
-            row = [
-                f"{agg[m][0]:.3f} [{agg[m][1]:.3f}, {agg[m][2]:.3f}]" if m in agg else "-"
-                for m in block.methods
-            ]
+            row = [_norm_iqm_text(*agg[m]) if m in agg else "-" for m in block.methods]
             name = "Norm IQM"
         top = max(norm, key=norm.get) if len(norm) > 1 else None
         text.append([name] + row)

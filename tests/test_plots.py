@@ -132,6 +132,25 @@ def test_table1_gives_one_seed_no_spread(run_set, tmp_path):
     assert capg_row["n"] == "1" and capg_row["mean"] and capg_row["se"] == capg_row["iqm_low"] == ""  # NaN
 
 
+def test_table1_cells_and_norm_iqm_without_a_spread_say_why():
+    """A cell's spread is over the seeds with a score: 2 complete seeds, one unscored, say so; none
+    scored prints "-"; a method with one score a task gets no Norm IQM interval, two seeds one."""
+    nan = math.nan
+    one_of_two = table1.Cell(np.array([5.0, nan]), [1, 2], 5.0, nan, 5.0, nan, nan, [])
+    unscored = table1.Cell(np.array([nan]), [1], nan, nan, nan, nan, nan, [3])
+    assert table1.fmt_mean_se(one_of_two, "final_return") == "5.00 (1 of 2 seeds scored)"
+    assert table1.fmt_iqm(one_of_two, "final_return") == "5.00 (1 of 2 seeds scored)"
+    assert table1.fmt_mean_se(unscored, "final_return") == "- (1 of 2 diverged)"
+    assert table1.fmt_iqm(unscored, "final_return") == "- (1 of 2 diverged)"
+    block = _block({"HalfCheetah": {"Gaussian": 0.0, "CAPG": 10.0}, "Hopper": {"Gaussian": 0.0, "CAPG": 4.0}})
+    _, text, _ = table1.rows_of(block, "iqm", reps=100)
+    assert text[-1][:3] == ["Norm IQM", "0.000 (1 seed a task)", "1.000 (1 seed a task)"]
+    v = np.array([8.0, 12.0])
+    block.cells[("HalfCheetah", "CAPG")] = table1.Cell(v, [1, 2], 10.0, 2.0, 10.0, 8.0, 12.0, [])
+    point, low, high = block.norm_iqm(reps=100)["CAPG"]
+    assert low < point < high and "[" in table1.rows_of(block, "iqm", reps=100)[1][-1][2]
+
+
 def test_table1_from_runs_beside_the_paper(run_set, tmp_path, monkeypatch):
     monkeypatch.setattr(paper, "TOTAL_TIMESTEPS", 2048)  # the synthetic runs' budget
     assert table1.main([str(run_set), "--out", str(tmp_path / "out"), "--reps", "200"]) == 0
