@@ -124,14 +124,10 @@ class Block:
         ranges = task_ranges(self.means())
         out = {}
         for m in self.methods:
-            strata = [
-                (self.cells[(t, m)].values - lo) / (hi - lo)
-                for t, (lo, hi) in ranges.items()
-                if (t, m) in self.cells
-            ]
-            if strata:
-                point, low, high = iqm_ci(strata, reps=reps)
-                if all(np.isfinite(s).sum() < 2 for s in strata):  # one score a task: nothing to resample
+            cells = [(self.cells[(t, m)], lo, hi) for t, (lo, hi) in ranges.items() if (t, m) in self.cells]
+            if cells:
+                point, low, high = iqm_ci([(c.values - lo) / (hi - lo) for c, lo, hi in cells], reps=reps)
+                if all(c.scored < 2 for c, _, _ in cells):  # one score a task: nothing to resample
                     low = high = np.nan
                 out[m] = (point, low, high)
         return out
