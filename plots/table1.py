@@ -239,6 +239,8 @@ def agreement(block: Block) -> Agreement | None:
         for m, c in cells.items():
             n = len(c.seeds)
             short = f" ({n} seed{'' if n == 1 else 's'})" if n + len(c.diverged) < most else ""
+            if c.scored < n:  # the mean is over the scored seeds only, as the main table's cell says
+                short = f" ({c.scored} of {n} seeds scored)"
             if short or c.diverged:
                 notes[(t, m)] = short + c.note()
     return Agreement(block.sigma_init, list(ours), methods, ours, same, notes)

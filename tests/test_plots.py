@@ -268,17 +268,21 @@ def test_beside_the_paper_at_sigma_1_and_with_short_cells():
     seeds = list(range(1, 11))
     for (t, m), c in block.cells.items():
         c.seeds = {("HalfCheetah", "Beta"): seeds[:7], ("HalfCheetah", "CAPG"): seeds[:1]}.get((t, m), seeds)
+        c.values = np.full(len(c.seeds), float(c.mean))
     nan = math.nan
     block.cells[("Hopper", "Beta")] = table1.Cell(
         np.array([]), [], nan, nan, nan, nan, nan, seeds
     )  # all diverged
     block.cells[("Hopper", "CAPG")].seeds, block.cells[("Hopper", "CAPG")].diverged = seeds[:9], [10]
+    block.cells[("Hopper", "CAPG")].values = np.full(9, 900.0)
+    block.cells[("HalfCheetah", "Logit")].values[2:] = nan  # 10 complete, 2 scored
     a = table1.agreement(block)
     assert "Beta" not in a.ours["Hopper"] and a.best("Hopper") == ("Gaussian", "CAPG")
     md = "\n".join(table1.agreement_lines(block))
     assert "| 4749 (7 seeds) / 4749 |" in md
     assert "| 5399 (1 seed) / 5399 |" in md
     assert "| Hopper | 1000 / 1705 | 900.0 (1 of 10 diverged) / 1723 | - / 1448 |" in md
+    assert f"| {table1.fmt(paper.means(0.5)['HalfCheetah']['Logit'])} (2 of 10 seeds scored) / " in md
 
 
 def test_beside_the_paper_only_what_it_has():
