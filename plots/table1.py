@@ -77,6 +77,12 @@ class Cell:
         """Complete seeds with a final score (the Missing list names any without one)."""
         return int(np.isfinite(self.values).sum())
 
+    def unscored_note(self) -> str:
+        """For a cell whose means are over k of its n complete seeds (the others have no score): the
+        note " (k of n seeds scored)"; "" when every complete seed has one."""
+        n = len(self.seeds)
+        return f" ({self.scored} of {n} seeds scored)" if self.scored < n else ""
+
     def note(self) -> str:
         n = len(self.seeds) + len(self.diverged)
         return f" ({len(self.diverged)} of {n} diverged)" if self.diverged else ""
@@ -238,9 +244,9 @@ def agreement(block: Block) -> Agreement | None:
             same[t] = {m: theirs[task][m] for m in cells}
         for m, c in cells.items():
             n = len(c.seeds)
-            short = f" ({n} seed{'' if n == 1 else 's'})" if n + len(c.diverged) < most else ""
-            if c.scored < n:  # the mean is over the scored seeds only, as the main table's cell says
-                short = f" ({c.scored} of {n} seeds scored)"
+            short = c.unscored_note() or (
+                f" ({n} seed{'' if n == 1 else 's'})" if n + len(c.diverged) < most else ""
+            )
             if short or c.diverged:
                 notes[(t, m)] = short + c.note()
     return Agreement(block.sigma_init, list(ours), methods, ours, same, notes)
@@ -322,7 +328,7 @@ def fmt(x: float, metric: str = "final_return") -> str:
 
 def one_seed(c: Cell) -> str:
     """In place of the spread one score cannot have (a zero would read as measured)."""
-    return " (1 seed)" if len(c.seeds) == 1 else f" (1 of {len(c.seeds)} seeds scored)"
+    return c.unscored_note() or " (1 seed)"
 
 
 def fmt_mean_se(c: Cell | None, metric: str) -> str:
