@@ -11,7 +11,8 @@ is deleted, and the list on stdout names the files a commit needs: summary.json,
 .csv.gz this call deleted (`git add` of a deleted tracked path stages its removal). Runs still training,
 interrupted or failed are left as they are and not listed: only finished runs are committed. A run that
 holds a CSV in two forms (episodes.csv and episodes.csv.gz, say) is refused, and nothing is archived.
-Archiving again is a no-op, byte for byte.
+Archiving again is a no-op, byte for byte, that reads no .csv.xz: one is this module's output, which thins
+to itself, so a campaign's watcher that archives its logdir every few minutes pays for its new runs only.
 
 A thinned file is a plain CSV: every field a decimal number as Python's float() and pandas.read_csv
 read it (`pd.read_csv("episodes.csv.xz")` gives its numbers), rows, columns and their order as the
@@ -205,7 +206,7 @@ def archive(run_dir: Path, log=print) -> tuple[list[Path], list[Path]]:
     sources = {name: csv_path(run_dir / name) for name in CSVS}
     deleted = []
     for name, source in sources.items():
-        if not source.exists():
+        if not source.exists() or source.suffix == ".xz":  # .xz: archived already, thinned to itself
             continue
         with open_csv(source) as f:
             text = f.read()
@@ -214,14 +215,10 @@ def archive(run_dir: Path, log=print) -> tuple[list[Path], list[Path]]:
         except NotThinned as e:
             log(f"warning: {source}: not thinned: {e}")
             thin = text
-        packed = run_dir / f"{name}.xz"
-        data = xz_bytes(thin)
-        if source != packed or data != packed.read_bytes():
-            write_atomic(packed, data)
-        if source != packed:
-            source.unlink()
-            if source.suffix == ".gz":
-                deleted.append(source)
+        write_atomic(run_dir / f"{name}.xz", xz_bytes(thin))
+        source.unlink()
+        if source.suffix == ".gz":
+            deleted.append(source)
     files = [run_dir / SUMMARY_FILE, *(run_dir / f"{n}.xz" for n in CSVS if (run_dir / f"{n}.xz").exists())]
     return files, deleted
 

@@ -153,6 +153,22 @@ def test_archive_is_idempotent_and_the_same_bytes_anywhere(tmp_path, trainer_run
         assert (trainer_run / f"{n}.xz").read_bytes() == raw == elsewhere.read_bytes()
 
 
+def test_archiving_again_reads_no_archived_csv(tmp_path, trainer_run, monkeypatch, capsys):
+    """A watcher archives its logdir every few minutes: a run archived already costs no thinning or
+    xz, and is listed as before."""
+    assert archive.main([str(trainer_run.parent)]) == 0
+    listed = capsys.readouterr().out
+
+    def boom(*args):
+        raise AssertionError("an archived run was read again")
+
+    monkeypatch.setattr(archive, "thin_text", boom)
+    monkeypatch.setattr(archive, "xz_bytes", boom)
+    monkeypatch.setattr(archive, "open_csv", boom)
+    assert archive.main([str(trainer_run.parent)]) == 0
+    assert capsys.readouterr().out == listed != ""
+
+
 def test_gzipped_runs_become_xz_and_the_listing_names_the_deleted_files(tmp_path, capsys):
     """Runs committed gzipped (the trainer's text) are converted: the .gz deleted and listed, so that
     `xargs git add` stages their removal, and read as the plain runs."""
