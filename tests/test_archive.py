@@ -153,7 +153,7 @@ def test_archive_is_idempotent_and_the_same_bytes_anywhere(tmp_path, trainer_run
         assert (trainer_run / f"{n}.xz").read_bytes() == raw == elsewhere.read_bytes()
 
 
-def test_archiving_again_reads_no_archived_csv(tmp_path, trainer_run, monkeypatch, capsys):
+def test_archiving_again_reads_no_archived_csv(trainer_run, monkeypatch, capsys):
     """A watcher archives its logdir every few minutes: a run archived already costs no thinning or
     xz, and is listed as before."""
     assert archive.main([str(trainer_run.parent)]) == 0
