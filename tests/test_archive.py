@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.image import imread
 from synthetic_runs import write_run, write_trainer_csvs
 
 from plots import archive, data, make_figures, table1
@@ -21,7 +20,7 @@ from tgppo.runlog import EPISODE_FIELDS, UPDATE_FIELDS
 # float32 in the trainer's updates.csv: all but the steps, the learning rate (float64) and SPS (integers)
 FLOAT32 = [c for c in UPDATE_FIELDS if c not in ("global_step", "learning_rate", "SPS")]
 RTOL = 5e-7  # the lossy columns' rounding to archive.DIGITS significant digits
-COMMITTED = Path(__file__).resolve().parents[2] / "main" / "results" / "full" / "runs"  # /work/main's
+COMMITTED = Path(__file__).resolve().parents[1] / "results" / "full" / "runs"  # this checkout's grid
 
 
 def _text(path):
@@ -219,29 +218,33 @@ def _outputs(runs, out, figures="fig5,fig7"):
     return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
 
 
-@pytest.mark.skipif(not COMMITTED.is_dir(), reason="needs /work/main's results/full/runs")
-def test_archiving_the_committed_runs_changes_no_table_or_fig5(tmp_path, monkeypatch, capsys):
-    """The 20 committed HalfCheetah runs of Gaussian and CAPG (gzipped, the trainer's text): Table 1 and
-    Fig. 5 the same to the byte (the PDFs with SOURCE_DATE_EPOCH) after archiving, and Fig. 7, which draws
-    the rounded return, at most the antialiasing of a few pixels, by one level of 255."""
+@pytest.mark.skipif(not COMMITTED.is_dir(), reason="needs the checkout's results/full/runs")
+def test_the_committed_runs_are_their_own_archive_and_their_table_and_figures_the_trainers(
+    tmp_path, monkeypatch, capsys
+):
+    """The committed HalfCheetah runs of Gaussian and CAPG, written back in the trainer's form (gzipped, as
+    runs were committed before archiving): archiving gives the committed .csv.xz to the byte, and Table 1,
+    Fig. 5 and Fig. 7 (the PDFs with SOURCE_DATE_EPOCH) are the same bytes from either form."""
     monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")
     runs = tmp_path / "runs"
+    committed = {}
     for method in ("gaussian", "capg"):
         for run in sorted(COMMITTED.glob(f"HalfCheetah-v4__{method}__s*")):
-            shutil.copytree(run, runs / run.name, ignore=shutil.ignore_patterns("events.out.*"))
+            (runs / run.name).mkdir(parents=True)
+            shutil.copy(run / "summary.json", runs / run.name)
+            for name in archive.CSVS:
+                committed[run.name, name] = (run / f"{name}.xz").read_bytes()
+                text = archive.plain_text(lzma.decompress(committed[run.name, name]).decode())
+                (runs / run.name / f"{name}.gz").write_bytes(gzip.compress(text.encode(), mtime=0))
     assert len(list(runs.iterdir())) == 20
     before = _outputs(runs, tmp_path / "before")
     assert archive.main([str(runs)]) == 0
-    assert not list(runs.rglob("*.gz")) and len(list(runs.rglob("*.csv.xz"))) == 40
+    assert not list(runs.rglob("*.gz"))
+    assert {(r, n): (runs / r / f"{n}.xz").read_bytes() for r, n in committed} == committed
     after = _outputs(runs, tmp_path / "after")
     capsys.readouterr()
     assert before.keys() == after.keys() and len(before) == 7  # table1.{md,csv,tex}, two PNG and PDF
-    changed = {k for k in before if before[k] != after[k]}
-    assert changed <= {"fig7_learning_curves.png", "fig7_learning_curves.pdf"}
-    a, b = (imread(io.BytesIO(o["fig7_learning_curves.png"]), format="png") for o in (before, after))
-    assert a.shape == b.shape
-    moved = np.abs(a - b).max(axis=-1)
-    assert moved.max() <= 1.01 / 255 and np.mean(moved > 0) < 1e-4
+    assert before == after
 
 
 def test_archive_compresses_only_finished_runs_and_lists_their_files(tmp_path, capsys):
