@@ -543,6 +543,9 @@ def write_tables(
 ) -> list[Path]:
     """incomplete: runs that are not complete; the diverged ones are shown in their cells, the others
     listed. seeds: the seeds every cell should have (default: all that any cell has)."""
+    # Runs of other methods (tier 2's GEntmax and GBounds beside tier 1's) are in no cell: neither
+    # listed as left out nor counted in the provenance lines, which count the table's runs.
+    runs, incomplete = ([r for r in rs if r.label in methods] for rs in (runs, incomplete))
     # Every block before any file: a refused table (MixedRuns) writes nothing.
     blocks = {metric: build_blocks(runs + incomplete, metric, methods, reps) for metric in METRICS}
     out.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
 
 import numpy as np
@@ -453,6 +454,30 @@ def test_table1_says_which_environments_and_commits_its_runs_come_from(run_set, 
     counts = [int(line.split("(")[-1].split()[0]) for line in lines]
     assert sum(counts) <= len(list(runs_dir.glob("*/summary.json"))) and counts[0] > counts[1] > 0
     assert f"- {'a' * 12} with uncommitted changes (" in md
+
+
+def test_runs_of_methods_outside_table1_change_nothing_in_it_not_even_its_run_counts(run_set, tmp_path):
+    """The full grid's directory holds tier 2's GEntmax and GBounds beside Table 1's six heads: the
+    table's provenance lines count the runs in its cells, not every run it was given."""
+    runs_dir = shutil.copytree(run_set, tmp_path / "runs")
+    prov = {"python": "3.11.7", "packages": {"mujoco": "2.3.7"}, "commit": "a" * 40, "dirty": False}
+    for summary_path in runs_dir.glob("*/summary.json"):
+        summary_path.write_text(json.dumps({**json.loads(summary_path.read_text()), "provenance": prov}))
+
+    def table(out):
+        assert table1.main([str(runs_dir), "--out", str(out), "--reps", "200"]) == 0
+        return {name: (out / name).read_text() for name in ("table1.md", "table1.csv", "table1.tex")}
+
+    tables = [table(tmp_path / "with")]
+    bias = [d for d in runs_dir.iterdir() if d.name.split("__")[1:2] in (["gentmax"], ["gbounds"])]
+    assert bias
+    for d in bias:
+        shutil.rmtree(d)
+    tables.append(table(tmp_path / "without"))
+    assert tables[0] == tables[1]
+    table_runs = [d for d in runs_dir.iterdir() if (d / "summary.json").is_file()]
+    counted = re.search(r"Commit: a{12} \(all (\d+) runs\)", tables[0]["table1.md"])
+    assert counted and 0 < int(counted[1]) <= len(table_runs)
 
 
 def test_a_second_copy_of_a_run_is_counted_once_and_named(run_set, tmp_path):
