@@ -460,16 +460,16 @@ def test_runs_of_methods_outside_table1_change_nothing_in_it_not_even_its_run_co
     """The full grid's directory holds tier 2's GEntmax and GBounds beside Table 1's six heads: the
     table's provenance lines count the runs in its cells, not every run it was given."""
     runs_dir = shutil.copytree(run_set, tmp_path / "runs")
-    prov = {"python": "3.11.7", "packages": {"mujoco": "2.3.7"}, "commit": "a" * 40, "dirty": False}
     for summary_path in runs_dir.glob("*/summary.json"):
-        summary_path.write_text(json.dumps({**json.loads(summary_path.read_text()), "provenance": prov}))
+        summary = json.loads(summary_path.read_text())
+        summary_path.write_text(json.dumps({**summary, "provenance": provenance()}))
 
     def table(out):
         assert table1.main([str(runs_dir), "--out", str(out), "--reps", "200"]) == 0
         return {name: (out / name).read_text() for name in ("table1.md", "table1.csv", "table1.tex")}
 
     tables = [table(tmp_path / "with")]
-    bias = [d for d in runs_dir.iterdir() if d.name.split("__")[1:2] in (["gentmax"], ["gbounds"])]
+    bias = [*runs_dir.glob("*__gentmax__*"), *runs_dir.glob("*__gbounds__*")]
     assert bias
     for d in bias:
         shutil.rmtree(d)
