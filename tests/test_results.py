@@ -91,3 +91,14 @@ def test_readmes_table1_beside_the_paper_is_the_committed_one():
     table = lines[start + 2 : lines.index("", start + 2)]
     readme = (RESULTS.parent / "README.md").read_text()
     assert "\n".join(table) in readme
+
+
+@pytest.mark.skipif(not (RESULTS / "probe" / "probe.md").is_file(), reason="no committed probe")
+def test_readmes_probe_table_is_the_committed_one():
+    """README's budget probe quotes results/probe/probe.md's table: line for line, every row of it."""
+    lines = (RESULTS / "probe" / "probe.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| task | method |"))
+    table = lines[start : lines.index("", start)]
+    assert len(table) > 2
+    readme = (RESULTS.parent / "README.md").read_text()
+    assert "\n".join(table) in readme
