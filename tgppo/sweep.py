@@ -45,6 +45,7 @@ from policies import HEADS, hyperparameters
 from tgppo.runlog import (
     ASIDE_DIR,
     BadSummary,
+    cpu_model,
     incomplete_reason,
     lock_run_dir,
     provenance,
@@ -875,13 +876,13 @@ class PackTimes:
     `num_seeds` (the sweep's --pack where the summary predates it). A record of n seeds gives a pack of
     m: no less than its time (a smaller pack takes no longer), m/n times it for m > n (one process
     of m seeds takes (PACK_OVERHEAD_SEEDS + m) / (PACK_OVERHEAD_SEEDS + n) times it). Of the logdir's
-    records of an env, those made on `cpu` (a summary's provenance cpu; default: this machine's, where the
+    records of an env, those made on `cpu` (a summary's provenance cpu; default: cpu_model(), this machine's, where the
     local backend trains) if it has any, else all: machines that step an env several times faster than
     others would have their packs refused on the others' times. No record of the env: the slowest of a
     lone seed at GUESS_US_PER_STEP and every env that has records."""
 
     def __init__(self, logdir: Path, pack: int, cpu: str | None = None):
-        cpu = here_provenance().get("cpu") if cpu is None else cpu
+        cpu = cpu_model() if cpu is None else cpu
         self._logdir: dict[str, list[tuple[int, float]]] = {}
         on_cpu: dict[str, list[tuple[int, float]]] = {}
         self._sweep: dict[str, list[tuple[int, float]]] = {}
